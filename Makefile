@@ -1,0 +1,37 @@
+# activetouch -- `make demo` runs the main job on the CPU; `make test` runs the tests.
+# Both create .venv with a Python 3.12 interpreter found on this machine (see find_python.sh).
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+export PYTHONUNBUFFERED := 1
+
+.PHONY: demo test test-slow bench venv clean
+
+$(STAMP): pyproject.toml constraints.txt
+	@set -e; if [ ! -x $(PY) ]; then \
+	  base=$$(bash experiments/find_python.sh); \
+	  echo "creating $(VENV) with $$base"; \
+	  "$$base" -m venv $(VENV); \
+	fi
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -c constraints.txt -e '.[test]'
+	@touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(PY) -m activetouch demo
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -m slow
+
+bench: $(STAMP)
+	@mkdir -p bench_results
+	$(PY) -m activetouch bench all --json | tee bench_results/bench.jsonl
+
+clean:
+	rm -rf $(VENV) *.egg-info .pytest_cache

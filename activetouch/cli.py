@@ -1,0 +1,61 @@
+"""Command line: `activetouch {demo,bench} ...` (also `python -m activetouch`)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+
+from activetouch.benchmarks import NAMES as BENCH_NAMES
+
+
+def _bench_module(name: str):
+    return importlib.import_module(f"activetouch.benchmarks.{name}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="activetouch", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    demo = sub.add_parser("demo", help="run the main job end to end on the CPU with defaults")
+    demo.add_argument("--seed", type=int, default=0)
+
+    bench = sub.add_parser("bench", help="benchmarks; each prints one JSON line per record")
+    bench_sub = bench.add_subparsers(dest="bench", required=True)
+    for name in BENCH_NAMES:
+        p = bench_sub.add_parser(name, help=f"benchmark: {name}")
+        p.add_argument("--json", action="store_true", help="print JSON lines only")
+        _bench_module(name).add_arguments(p)
+    p = bench_sub.add_parser("all", help="every benchmark with its defaults")
+    p.add_argument("--json", action="store_true")
+    return parser
+
+
+def _print_records(records, as_json: bool) -> None:
+    for rec in records:
+        print(json.dumps(rec) if as_json else "  ".join(f"{k}={v}" for k, v in rec.items()))
+        sys.stdout.flush()
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = build_parser().parse_args(argv)
+    if args.command == "demo":
+        from activetouch.demo import main as demo_main
+
+        demo_main(seed=args.seed)
+    elif args.command == "bench":
+        names = BENCH_NAMES if args.bench == "all" else (args.bench,)
+        for name in names:
+            module = _bench_module(name)
+            if args.bench == "all":
+                sub = argparse.ArgumentParser()
+                module.add_arguments(sub)
+                bench_args = sub.parse_args([])
+            else:
+                bench_args = args
+            _print_records(module.run(bench_args), args.json)
+
+
+if __name__ == "__main__":
+    main()

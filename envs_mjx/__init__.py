@@ -1,0 +1,1 @@
+"""envs_mjx: Franka Panda touch tasks in MJX (GPU, fused) and C MuJoCo (CPU), from one MJCF."""
