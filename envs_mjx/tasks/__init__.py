@@ -1,0 +1,1 @@
+"""Tasks: one file each; see base.py for the interface."""
