@@ -259,7 +259,7 @@ def joint_qpos_slice(model: mujoco.MjModel, joint_name: str) -> slice:
     j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint_name)
     if j < 0:
         raise ValueError(f"no joint named {joint_name!r} in the model")
-    width = {mujoco.mjtJoint.mjJNT_FREE: 7, mujoco.mjtJoint.mjJNT_BALL: 4}.get(model.jnt_type[j], 1)
+    width = {mujoco.mjtJoint.mjJNT_FREE: 7, mujoco.mjtJoint.mjJNT_BALL: 4}.get(int(model.jnt_type[j]), 1)
     adr = int(model.jnt_qposadr[j])
     return slice(adr, adr + width)
 
