@@ -1,0 +1,133 @@
+"""Frozen configuration dataclasses for the learned world model, the filter and its training.
+
+One value, one place: the model/filter settings live in `ModelConfig` (it travels with the
+parameters as a static field, so every filter function needs only `params`), the learning settings
+in `LossConfig` and `TrainConfig`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+
+def _check_positive(obj, names: tuple[str, ...]) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not value > 0:
+            raise ValueError(f"{type(obj).__name__}.{name} must be > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """World model sizes, noise floors, property range and filter numerics.
+
+    The property `m` is given in physical units (`property_low`..`property_high`, e.g. kg) at the
+    public API and normalised to [0, 1] inside the filter; `property_eps` and `init_property_std`
+    are in normalised units. All stds are standard deviations (not variances).
+    """
+
+    latent_dim: int = 128  # n: GRU state size (the property is appended as entry n)
+    obs_dim: int = 13  # D
+    action_dim: int = 3  # A
+    hidden_dim: int = 128  # width of the observation / noise MLPs
+    n_layers: int = 5  # hidden layers of each MLP (the first projects, the others are residual)
+    std_floor: float = 1e-3  # positive floor of every predicted std (process and observation)
+    init_process_std: float = 0.05  # process std (latent units) that the noise net outputs at init
+    init_obs_std: float = 0.5  # observation std (obs units) that the noise net outputs at init
+    property_low: float = 0.0  # physical units; normalised 0
+    property_high: float = 1.0  # physical units; normalised 1
+    property_eps: float = 1e-3  # std of the property's random-walk noise per step (normalised)
+    init_property_mean: float | None = None  # physical units; None = middle of the range
+    init_property_std: float = 0.3  # normalised units (a uniform prior on [0, 1] has std 0.289)
+    init_state_std: float = 0.1  # std of the initial latent belief (latent units, mean 0)
+    cov_jitter: float = 1e-6  # diagonal boost added to the innovation covariance S before Cholesky
+    joseph_update: bool = False  # covariance update in Joseph form (O(n^3) more work, more robust)
+    dtype: str = "float32"  # "float32" or "float64" (float64 needs jax x64 enabled)
+
+    def __post_init__(self):
+        for name in ("latent_dim", "obs_dim", "action_dim", "hidden_dim", "n_layers"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"ModelConfig.{name} must be a positive int, got {value!r}")
+        _check_positive(
+            self,
+            ("std_floor", "property_eps", "init_property_std", "init_state_std"),
+        )
+        if not self.init_process_std > self.std_floor:
+            raise ValueError(
+                f"ModelConfig.init_process_std must exceed std_floor={self.std_floor}, "
+                f"got {self.init_process_std!r}"
+            )
+        if not self.init_obs_std > self.std_floor:
+            raise ValueError(
+                f"ModelConfig.init_obs_std must exceed std_floor={self.std_floor}, "
+                f"got {self.init_obs_std!r}"
+            )
+        if not self.property_high > self.property_low:
+            raise ValueError(
+                f"ModelConfig.property_high ({self.property_high!r}) must exceed "
+                f"property_low ({self.property_low!r})"
+            )
+        if not self.cov_jitter >= 0:
+            raise ValueError(f"ModelConfig.cov_jitter must be >= 0, got {self.cov_jitter!r}")
+        if self.dtype not in ("float32", "float64"):
+            raise ValueError(f"ModelConfig.dtype must be 'float32' or 'float64', got {self.dtype!r}")
+
+    @property
+    def state_dim(self) -> int:
+        """Size of the augmented state x = [s; m]: latent_dim + 1."""
+        return self.latent_dim + 1
+
+    @property
+    def property_range(self) -> float:
+        return self.property_high - self.property_low
+
+    def replace(self, **changes) -> "ModelConfig":
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """The paper's loss: loss = alpha * (-L_o) + L_m, minimised (per sequence, mean over batch).
+
+    alpha multiplies the (negated) observation log-likelihood L_o; the property NLL L_m has
+    weight 1. `n_samples` is N, the reparameterised samples per step of the predicted belief.
+    """
+
+    # The paper gives no value. On the pushed-block system (seq_len 10, 4000 steps, one seed, not
+    # a sweep) alpha 0.1 ended at a property MAE of 11-14 % of the prior-mean MAE, alpha 1.0 at 19 %.
+    alpha: float = 0.1
+    n_samples: int = 8
+
+    def __post_init__(self):
+        if not self.alpha >= 0:
+            raise ValueError(f"LossConfig.alpha must be >= 0, got {self.alpha!r}")
+        if not (isinstance(self.n_samples, int) and self.n_samples >= 1):
+            raise ValueError(f"LossConfig.n_samples must be a positive int, got {self.n_samples!r}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Truncated-BPTT training: Adam with global-norm clipping, sub-sequences of length seq_len."""
+
+    learning_rate: float = 1e-3
+    decay_steps: int = 0  # > 0: cosine decay of the learning rate to 10 % over this many steps
+    clip_norm: float = 10.0
+    batch_size: int = 64  # sub-sequences per step
+    seq_len: int = 16  # L < T, the truncated-BPTT window
+    steps_per_epoch: int = 200  # train steps between belief refreshes
+    refresh_chunk: int = 256  # episodes replayed at once in the belief refresh (memory bound)
+    max_skipped: int = 10  # fit() raises once more steps than this were skipped as non-finite
+    loss: LossConfig = LossConfig()
+
+    def __post_init__(self):
+        _check_positive(self, ("learning_rate", "clip_norm"))
+        for name in ("batch_size", "seq_len", "steps_per_epoch", "refresh_chunk"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"TrainConfig.{name} must be a positive int, got {value!r}")
+        if not (isinstance(self.decay_steps, int) and self.decay_steps >= 0):
+            raise ValueError(f"TrainConfig.decay_steps must be an int >= 0, got {self.decay_steps!r}")
+        if not (isinstance(self.max_skipped, int) and self.max_skipped >= 0):
+            raise ValueError(f"TrainConfig.max_skipped must be an int >= 0, got {self.max_skipped!r}")

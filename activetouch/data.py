@@ -1,0 +1,159 @@
+"""Experience for training the filter: episodes with their stored beliefs, truncated-BPTT batches,
+and the belief refresh (paper section 3.3, step 3).
+
+Stored beliefs: with `belief_stride` k, `beliefs.mean[e, j]` is the belief before
+`actions[e, j k]` (j = 0 is the prior; with k = 1, j = T is the belief after the last
+observation), and sub-sequences start only at multiples of k, initialised from the stored belief
+there. Memory: E (T/k + 1) (n+1)^2 floats for the covariances (66 KB per stored step at latent
+128 in float32), hence the stride.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from activetouch.config import ModelConfig
+from activetouch.filter import Belief, filter_sequence, initial_belief
+
+
+@struct.dataclass
+class Batch:
+    """B sub-sequences of length L: obs f32[B, L, D], actions f32[B, L, A] (obs[:, t] follows
+    actions[:, t]), property f32[B] (physical units), belief0: Belief (mean f32[B, n+1],
+    cov f32[B, n+1, n+1]), the belief before actions[:, 0]."""
+
+    obs: jax.Array
+    actions: jax.Array
+    property: jax.Array
+    belief0: Belief
+
+
+@struct.dataclass
+class Dataset:
+    """E episodes of T steps: obs f32[E, T, D], actions f32[E, T, A], property f32[E] (physical
+    units), beliefs: Belief (mean f32[E, S, n+1], cov f32[E, S, n+1, n+1]) with
+    S = T // belief_stride + 1 stored steps (static belief_stride, default 1)."""
+
+    obs: jax.Array
+    actions: jax.Array
+    property: jax.Array
+    beliefs: Belief
+    belief_stride: int = struct.field(pytree_node=False, default=1)
+
+    @property
+    def n_episodes(self) -> int:
+        return self.obs.shape[0]
+
+    @property
+    def horizon(self) -> int:
+        return self.obs.shape[1]
+
+
+def _check_finite(name: str, x) -> None:
+    x = np.asarray(x)
+    if not np.all(np.isfinite(x)):
+        bad = int(np.size(x) - np.count_nonzero(np.isfinite(x)))
+        raise ValueError(f"{name} contains {bad} non-finite value(s) (NaN or inf)")
+
+
+def _check_shape(name: str, x, shape: tuple) -> None:
+    got = tuple(np.shape(x))
+    if len(got) != len(shape) or any(s is not None and g != s for g, s in zip(got, shape)):
+        want = tuple("?" if s is None else s for s in shape)
+        raise ValueError(f"{name} has shape {got}, expected {want}")
+
+
+def validate_episodes(config: ModelConfig, obs, actions, property_physical) -> None:
+    """Host-side check (before any compilation): shapes, finiteness, property inside its range."""
+    _check_shape("obs", obs, (None, None, config.obs_dim))
+    e, t = np.shape(obs)[:2]
+    _check_shape("actions", actions, (e, t, config.action_dim))
+    _check_shape("property", property_physical, (e,))
+    for name, x in (("obs", obs), ("actions", actions), ("property", property_physical)):
+        _check_finite(name, x)
+    p = np.asarray(property_physical)
+    if np.any(p < config.property_low) or np.any(p > config.property_high):
+        raise ValueError(
+            f"property values must lie in [{config.property_low}, {config.property_high}] "
+            f"(ModelConfig.property_low/high), got min {p.min()} max {p.max()}"
+        )
+
+
+def validate_batch(config: ModelConfig, batch: Batch) -> None:
+    """Host-side check of a Batch: shapes and finiteness, naming the bad field."""
+    validate_episodes(config, batch.obs, batch.actions, batch.property)
+    b = np.shape(batch.obs)[0]
+    _check_shape("belief0.mean", batch.belief0.mean, (b, config.state_dim))
+    _check_shape("belief0.cov", batch.belief0.cov, (b, config.state_dim, config.state_dim))
+    _check_finite("belief0.mean", batch.belief0.mean)
+    _check_finite("belief0.cov", batch.belief0.cov)
+
+
+def episode_beliefs(params, belief0: Belief, actions, obs) -> Belief:
+    """Beliefs before every step and after the last: mean f32[T+1, n+1], cov f32[T+1, n+1, n+1]."""
+    filtered = filter_sequence(params, belief0, actions, obs)
+    return jax.tree.map(lambda b0, bs: jnp.concatenate([b0[None], bs], axis=0), belief0, filtered)
+
+
+def _replay(params, obs, actions, chunk: int, stride: int) -> Belief:
+    belief0 = initial_belief(params)
+
+    def replay_one(x):
+        beliefs = episode_beliefs(params, belief0, x[1], x[0])
+        return jax.tree.map(lambda b: b[::stride], beliefs)
+
+    return jax.lax.map(replay_one, (obs, actions), batch_size=chunk)
+
+
+_replay_jit = jax.jit(_replay, static_argnums=(3, 4))
+
+
+def refresh_beliefs(params, dataset: Dataset, chunk: int = 256) -> Dataset:
+    """Replay the filter with `params` over every episode (from the prior) and store the beliefs.
+    Jitted; `chunk` episodes are filtered at once (vmap) to bound memory."""
+    beliefs = _replay_jit(params, dataset.obs, dataset.actions, chunk, dataset.belief_stride)
+    return dataset.replace(beliefs=beliefs)
+
+
+def make_dataset(params, obs, actions, property_physical, chunk: int = 256, belief_stride: int = 1) -> Dataset:
+    """Validate the episodes and store beliefs filtered with `params` (shapes as in Dataset)."""
+    validate_episodes(params.config, obs, actions, property_physical)
+    if not (isinstance(belief_stride, int) and belief_stride >= 1):
+        raise ValueError(f"belief_stride must be a positive int, got {belief_stride!r}")
+    dtype = jnp.dtype(params.config.dtype)
+    obs, actions = jnp.asarray(obs, dtype), jnp.asarray(actions, dtype)
+    beliefs = _replay_jit(params, obs, actions, chunk, belief_stride)
+    return Dataset(
+        obs=obs,
+        actions=actions,
+        property=jnp.asarray(property_physical, dtype),
+        beliefs=beliefs,
+        belief_stride=belief_stride,
+    )
+
+
+def sample_batch(dataset: Dataset, key, batch_size: int, seq_len: int) -> Batch:
+    """Uniformly random episodes and start steps t in [0, T - L] (multiples of belief_stride);
+    belief0 = the stored belief at t. Jittable with batch_size and seq_len static."""
+    if seq_len > dataset.horizon:
+        raise ValueError(f"seq_len={seq_len} exceeds the episode length T={dataset.horizon}")
+    k = dataset.belief_stride
+    ke, kt = jax.random.split(key)
+    episode = jax.random.randint(ke, (batch_size,), 0, dataset.n_episodes)
+    slot = jax.random.randint(kt, (batch_size,), 0, (dataset.horizon - seq_len) // k + 1)
+    start = k * slot
+
+    def window(x, e, t):  # x: [E, T(+1), ...] -> [L, ...]
+        row = x[e]
+        return jax.lax.dynamic_slice_in_dim(row, t, seq_len, axis=0)
+
+    take = jax.vmap(window, in_axes=(None, 0, 0))
+    return Batch(
+        obs=take(dataset.obs, episode, start),
+        actions=take(dataset.actions, episode, start),
+        property=dataset.property[episode],
+        belief0=Belief(mean=dataset.beliefs.mean[episode, slot], cov=dataset.beliefs.cov[episode, slot]),
+    )

@@ -1,0 +1,232 @@
+"""The learned world model of the paper (section 3.1): GRU dynamics f, observation MLP h and the
+diagonal-Cholesky noise nets Sigma (process) and Gamma (observation), as Flax NNX modules.
+
+The modules are split once into (graphdef, state) and carried as `Params`, a pytree whose leaves
+are the weights and whose static fields are the graphdef and the `ModelConfig`; every function
+here is pure and needs only `params`. The property `m` enters in normalised units ([0, 1] over
+the configured range).
+
+The GRU cell is written out (gates from two `nnx.Linear` maps, "reset after" form as in cuDNN):
+
+    z = sigmoid(Wx_z x + Uh_z h)         x = [m, a]
+    r = sigmoid(Wx_r x + Uh_r h)
+    u = Uh_c h                           (Uh_* include their biases)
+    c = tanh(Wx_c x + r * u)
+    h' = (1 - z) * c + z * h
+
+so that its Jacobian is analytic and cheap: dh'/dh is diag(z) plus row-scaled copies of the three
+hidden weight matrices (O(n^2) elementwise work, no matmul); see `dynamics_jacobian`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+from flax import nnx, struct
+
+from activetouch.config import ModelConfig
+
+
+def _inverse_softplus(y: float) -> float:
+    return y + math.log(-math.expm1(-y))
+
+
+def _std_head(raw: jax.Array, init_std: float, floor: float) -> jax.Array:
+    """Positive std with a floor; equals init_std where raw == 0."""
+    return floor + jax.nn.softplus(raw + _inverse_softplus(init_std - floor))
+
+
+class GRUCell(nnx.Module):
+    """Explicit GRU cell; input x = [m, a] (property first), hidden state h: f32[n]."""
+
+    def __init__(self, input_dim: int, hidden_dim: int, *, rngs: nnx.Rngs, param_dtype=jnp.float32):
+        self.hidden_dim = hidden_dim
+        self.input_gates = nnx.Linear(input_dim, 3 * hidden_dim, rngs=rngs, param_dtype=param_dtype)
+        self.hidden_gates = nnx.Linear(
+            hidden_dim,
+            3 * hidden_dim,
+            rngs=rngs,
+            param_dtype=param_dtype,
+            kernel_init=nnx.initializers.orthogonal(),
+        )
+
+    def gates(self, h: jax.Array, x: jax.Array):
+        """Returns (z, r, u, c), each f32[n]."""
+        n = self.hidden_dim
+        gx = self.input_gates(x)
+        gh = self.hidden_gates(h)
+        z = jax.nn.sigmoid(gx[:n] + gh[:n])
+        r = jax.nn.sigmoid(gx[n : 2 * n] + gh[n : 2 * n])
+        u = gh[2 * n :]
+        c = jnp.tanh(gx[2 * n :] + r * u)
+        return z, r, u, c
+
+    def __call__(self, h: jax.Array, x: jax.Array) -> jax.Array:
+        z, _, _, c = self.gates(h, x)
+        return (1.0 - z) * c + z * h
+
+    def jacobian(self, h: jax.Array, x: jax.Array):
+        """(h' f32[n], dh'/dh f32[n, n], dh'/dx f32[n, X]), analytically."""
+        n = self.hidden_dim
+        z, r, u, c = self.gates(h, x)
+        h_next = (1.0 - z) * c + z * h
+        dz = z * (1.0 - z)  # sigmoid'
+        dr = r * (1.0 - r)
+        dc = (1.0 - c * c) * (1.0 - z)  # tanh' times the weight of c in h'
+        # Linear kernels are [in, out]: d(gate_i)/d(h_j) = kernel[j, i], hence the transposes.
+        uh = self.hidden_gates.kernel[...]
+        uz, ur, uc = uh[:, :n].T, uh[:, n : 2 * n].T, uh[:, 2 * n :].T
+        row_z = (h - c) * dz
+        row_c = dc * r
+        row_r = dc * u * dr
+        f_h = (
+            jnp.diag(z)
+            + row_z[:, None] * uz
+            + row_c[:, None] * uc
+            + row_r[:, None] * ur
+        )
+        wx = self.input_gates.kernel[...]
+        wz, wr, wc = wx[:, :n].T, wx[:, n : 2 * n].T, wx[:, 2 * n :].T
+        f_x = row_z[:, None] * wz + dc[:, None] * wc + row_r[:, None] * wr
+        return h_next, f_h, f_x
+
+
+class ResidualMLP(nnx.Module):
+    """n_layers hidden layers of width `hidden`: a projection then (n_layers - 1) residual layers
+    x <- x + silu(W x + b), and a linear read-out (zero-initialised when `zero_out`)."""
+
+    def __init__(
+        self,
+        in_dim: int,
+        out_dim: int,
+        hidden: int,
+        n_layers: int,
+        *,
+        rngs: nnx.Rngs,
+        zero_out: bool = False,
+        param_dtype=jnp.float32,
+    ):
+        self.inp = nnx.Linear(in_dim, hidden, rngs=rngs, param_dtype=param_dtype)
+        self.blocks = nnx.List(
+            [
+                nnx.Linear(
+                    hidden,
+                    hidden,
+                    rngs=rngs,
+                    param_dtype=param_dtype,
+                    kernel_init=nnx.initializers.variance_scaling(0.5, "fan_in", "truncated_normal"),
+                )
+                for _ in range(n_layers - 1)
+            ]
+        )
+        out_init = nnx.initializers.zeros_init() if zero_out else nnx.initializers.lecun_normal()
+        self.out = nnx.Linear(hidden, out_dim, rngs=rngs, param_dtype=param_dtype, kernel_init=out_init)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        y = jax.nn.silu(self.inp(x))
+        for block in self.blocks:
+            y = y + jax.nn.silu(block(y))
+        return self.out(y)
+
+
+class WorldModel(nnx.Module):
+    """f (GRU), Sigma (process std), h (observation mean), Gamma (observation std)."""
+
+    def __init__(self, config: ModelConfig, *, rngs: nnx.Rngs):
+        c = config
+        dt = jnp.dtype(c.dtype)
+        n, d, a = c.latent_dim, c.obs_dim, c.action_dim
+        self.dynamics = GRUCell(1 + a, n, rngs=rngs, param_dtype=dt)
+        self.process_noise = ResidualMLP(
+            n + 1 + a, n, c.hidden_dim, c.n_layers, rngs=rngs, zero_out=True, param_dtype=dt
+        )
+        self.observation = ResidualMLP(n, d, c.hidden_dim, c.n_layers, rngs=rngs, param_dtype=dt)
+        self.obs_noise = ResidualMLP(
+            n, d, c.hidden_dim, c.n_layers, rngs=rngs, zero_out=True, param_dtype=dt
+        )
+
+
+@struct.dataclass
+class Params:
+    """All learned weights (`state`, an nnx.State pytree) plus static graphdef and config."""
+
+    state: nnx.State
+    graphdef: nnx.GraphDef = struct.field(pytree_node=False)
+    config: ModelConfig = struct.field(pytree_node=False)
+
+    def module(self) -> WorldModel:
+        return nnx.merge(self.graphdef, self.state)
+
+    # The methods below are the interface the filters (activetouch/filter.py) uses; any model
+    # providing them (e.g. the exact systems of activetouch/synthetic.py) can be filtered.
+    def linearise_dynamics(self, s, m, a):
+        """(s_next f32[n], F_s f32[n,n], F_m f32[n], process_std f32[n])."""
+        s_next, f_s, f_m = dynamics_jacobian(self, s, m, a)
+        return s_next, f_s, f_m, process_std(self, s, m, a)
+
+    def linearise_observation(self, s):
+        """(o f32[D], H f32[D,n], obs_std f32[D])."""
+        o, h = observe_jacobian(self, s)
+        return o, h, obs_std(self, s)
+
+    # Jacobian-free evaluations, used by the unscented filter (activetouch/ukf.py).
+    def transition(self, s, m, a):
+        """(s_next f32[n], process_std f32[n])."""
+        return dynamics(self, s, m, a), process_std(self, s, m, a)
+
+    def emission(self, s):
+        """(o f32[D], obs_std f32[D])."""
+        return observe(self, s), obs_std(self, s)
+
+
+def init_params(key: jax.Array, config: ModelConfig = ModelConfig()) -> Params:
+    """Fresh parameters. `key`: a jax PRNG key. float64 configs need jax x64 enabled."""
+    if not isinstance(config, ModelConfig):
+        raise TypeError(f"config must be a ModelConfig, got {type(config).__name__}")
+    if config.dtype == "float64" and not jax.config.jax_enable_x64:
+        raise ValueError("ModelConfig.dtype='float64' needs jax x64 (jax.experimental.enable_x64())")
+    model = WorldModel(config, rngs=nnx.Rngs(params=key))
+    graphdef, state = nnx.split(model)
+    return Params(state=state, graphdef=graphdef, config=config)
+
+
+def _gru_input(m: jax.Array, a: jax.Array) -> jax.Array:
+    return jnp.concatenate([jnp.reshape(m, (1,)), a])
+
+
+def dynamics(params: Params, s: jax.Array, m: jax.Array, a: jax.Array) -> jax.Array:
+    """f(s, m, a): s f32[n], m f32[] (normalised), a f32[A] -> s_next f32[n]."""
+    return params.module().dynamics(s, _gru_input(m, a))
+
+
+def dynamics_jacobian(params: Params, s: jax.Array, m: jax.Array, a: jax.Array):
+    """Analytic (s_next f32[n], F_s = df/ds f32[n, n], F_m = df/dm f32[n])."""
+    s_next, f_s, f_x = params.module().dynamics.jacobian(s, _gru_input(m, a))
+    return s_next, f_s, f_x[:, 0]
+
+
+def process_std(params: Params, s: jax.Array, m: jax.Array, a: jax.Array) -> jax.Array:
+    """Diagonal of the Cholesky factor of Sigma(s, m, a): f32[n], >= std_floor."""
+    c = params.config
+    raw = params.module().process_noise(jnp.concatenate([s, jnp.reshape(m, (1,)), a]))
+    return _std_head(raw, c.init_process_std, c.std_floor)
+
+
+def observe(params: Params, s: jax.Array) -> jax.Array:
+    """h(s): s f32[n] -> predicted observation mean f32[D]."""
+    return params.module().observation(s)
+
+
+def obs_std(params: Params, s: jax.Array) -> jax.Array:
+    """Diagonal of the Cholesky factor of Gamma(s): f32[D], >= std_floor."""
+    c = params.config
+    return _std_head(params.module().obs_noise(s), c.init_obs_std, c.std_floor)
+
+
+def observe_jacobian(params: Params, s: jax.Array):
+    """(o f32[D], H = dh/ds f32[D, n]) by reverse mode (D << n: D backward passes)."""
+    o, vjp = jax.vjp(lambda x: observe(params, x), s)
+    (h,) = jax.vmap(vjp)(jnp.eye(o.shape[0], dtype=o.dtype))
+    return o, h

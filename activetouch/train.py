@@ -1,0 +1,131 @@
+"""Training the filter: a jitted optax step (Adam after global-norm clipping) on truncated-BPTT
+batches, compiled epochs (lax.scan over steps), and the host loop with belief refreshes.
+
+The NaN rule. Inputs: `fit` (and `data.validate_batch` / `make_dataset`) reject non-finite data
+with a ValueError naming the field, before anything is compiled. Inside the compiled step: when
+the loss or any gradient is non-finite the update is SKIPPED (params and optimiser state are
+returned unchanged, bit for bit) and COUNTED in `TrainState.skipped` and `metrics["skipped"]`;
+`fit` raises FloatingPointError once more than `TrainConfig.max_skipped` steps were skipped.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from activetouch.config import TrainConfig
+from activetouch.data import Batch, Dataset, refresh_beliefs, sample_batch, validate_episodes
+from activetouch.losses import loss_and_metrics
+from activetouch.models import Params
+
+
+@struct.dataclass
+class TrainState:
+    """params, optax state, step and skipped-step counters (int32[]); config is static."""
+
+    params: Params
+    opt_state: optax.OptState
+    step: jax.Array
+    skipped: jax.Array
+    config: TrainConfig = struct.field(pytree_node=False)
+
+
+def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
+    """Global-norm clipping, then Adam (constant or cosine-decayed learning rate)."""
+    lr = config.learning_rate
+    if config.decay_steps > 0:
+        lr = optax.cosine_decay_schedule(lr, config.decay_steps, alpha=0.1)
+    return optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(lr))
+
+
+def init_train_state(params: Params, config: TrainConfig = TrainConfig()) -> TrainState:
+    return TrainState(
+        params=params,
+        opt_state=make_optimizer(config).init(params),
+        step=jnp.zeros((), jnp.int32),
+        skipped=jnp.zeros((), jnp.int32),
+        config=config,
+    )
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]
+    return jnp.stack(leaves).all()
+
+
+def train_step(state: TrainState, batch: Batch, key) -> tuple[TrainState, dict]:
+    """One Adam step on `batch` (see data.Batch for shapes); pure, jit it (or use
+    `train_step_jit`). Returns (new state, metrics: loss, L_o, L_m, grad_norm, skipped, ...)."""
+    (value, metrics), grads = jax.value_and_grad(loss_and_metrics, has_aux=True)(
+        state.params, batch, key, state.config.loss
+    )
+    finite = jnp.isfinite(value) & _all_finite(grads)
+    # Zero the gradients where non-finite so that the (discarded) update stays NaN-free too.
+    safe_grads = jax.tree.map(lambda g: jnp.where(finite, g, jnp.zeros_like(g)), grads)
+    updates, new_opt_state = make_optimizer(state.config).update(safe_grads, state.opt_state, state.params)
+    new_params = optax.apply_updates(state.params, updates)
+    keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
+    new_state = state.replace(
+        params=jax.tree.map(keep, new_params, state.params),
+        opt_state=jax.tree.map(keep, new_opt_state, state.opt_state),
+        step=state.step + finite.astype(jnp.int32),
+        skipped=state.skipped + (~finite).astype(jnp.int32),
+    )
+    metrics = dict(metrics, loss=value, grad_norm=optax.tree.norm(grads), skipped=(~finite).astype(jnp.int32))
+    return new_state, metrics
+
+
+train_step_jit = jax.jit(train_step)
+
+
+def _train_epoch(state: TrainState, dataset: Dataset, key, num_steps: int):
+    cfg = state.config
+
+    def body(state, k):
+        kb, kl = jax.random.split(k)
+        batch = sample_batch(dataset, kb, cfg.batch_size, cfg.seq_len)
+        return train_step(state, batch, kl)
+
+    return jax.lax.scan(body, state, jax.random.split(key, num_steps))
+
+
+train_epoch = jax.jit(_train_epoch, static_argnums=3)
+train_epoch.__doc__ = """num_steps train steps on random batches of `dataset`, one compiled call.
+Returns (state, metrics stacked over steps)."""
+
+
+def fit(
+    state: TrainState,
+    dataset: Dataset,
+    key,
+    epochs: int,
+    log: Callable[[int, dict], None] | None = None,
+) -> tuple[TrainState, Dataset, list[dict]]:
+    """The paper's inner loop: per epoch, `steps_per_epoch` train steps, then a belief refresh.
+    Returns (state, dataset with refreshed beliefs, per-epoch mean metrics). Raises
+    FloatingPointError once more than `max_skipped` steps had non-finite loss or gradients."""
+    cfg = state.config
+    validate_episodes(state.params.config, dataset.obs, dataset.actions, dataset.property)
+    if cfg.seq_len >= dataset.horizon:
+        raise ValueError(f"TrainConfig.seq_len={cfg.seq_len} must be < the episode length T={dataset.horizon}")
+    history = []
+    for epoch in range(epochs):
+        key, k = jax.random.split(key)
+        state, metrics = train_epoch(state, dataset, k, cfg.steps_per_epoch)
+        dataset = refresh_beliefs(state.params, dataset, min(cfg.refresh_chunk, dataset.n_episodes))
+        summary = {name: float(np.mean(v)) for name, v in metrics.items()}
+        summary["skipped_total"] = int(state.skipped)
+        history.append(summary)
+        if log is not None:
+            log(epoch, summary)
+        if int(state.skipped) > cfg.max_skipped:
+            raise FloatingPointError(
+                f"{int(state.skipped)} train steps had a non-finite loss or gradient "
+                f"(TrainConfig.max_skipped={cfg.max_skipped}); parameters were kept at the last finite step"
+            )
+    return state, dataset, history

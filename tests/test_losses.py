@@ -1,0 +1,111 @@
+"""The paper's losses (activetouch/losses.py): values against closed forms, alpha's side, gradients."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from activetouch import filter as F
+from activetouch import losses, models
+from activetouch.config import LossConfig, ModelConfig
+from activetouch.data import Batch
+
+SMALL = dict(latent_dim=6, obs_dim=3, action_dim=2, hidden_dim=16, n_layers=3, property_low=0.5, property_high=2.0)
+
+
+def _params(dtype="float32", **kw):
+    return models.init_params(jax.random.key(0), ModelConfig(dtype=dtype, **SMALL, **kw))
+
+
+def _batch(params, batch=4, length=5, seed=0):
+    c = params.config
+    dtype = jnp.dtype(c.dtype)
+    k1, k2, k3 = jax.random.split(jax.random.key(seed), 3)
+    b0 = F.initial_belief(params)
+    return Batch(
+        obs=jax.random.normal(k1, (batch, length, c.obs_dim), dtype),
+        actions=jax.random.normal(k2, (batch, length, c.action_dim), dtype),
+        property=jax.random.uniform(k3, (batch,), dtype, c.property_low, c.property_high),
+        belief0=jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), b0),
+    )
+
+
+_loss_and_metrics = jax.jit(losses.loss_and_metrics, static_argnums=3)
+
+
+def _normal_logpdf(x, mean, std):
+    return -0.5 * ((x - mean) / std) ** 2 - np.log(std) - 0.5 * np.log(2 * np.pi)
+
+
+def test_property_term_equals_closed_form_gaussian_nll():
+    with jax.enable_x64(True):
+        params = _params("float64")
+        batch = _batch(params)
+        i = 1
+        _, filtered = jax.jit(F.filter_sequence_with_predictions)(params, jax.tree.map(lambda x: x[i], batch.belief0), batch.actions[i], batch.obs[i])
+        got = losses.property_log_likelihood(params, filtered, batch.property[i])
+        m_norm = (float(batch.property[i]) - 0.5) / 1.5
+        want = np.sum(_normal_logpdf(m_norm, np.asarray(filtered.mean[:, -1]), np.sqrt(np.asarray(filtered.cov[:, -1, -1]))))
+        np.testing.assert_allclose(got, want, rtol=1e-12)
+
+
+def test_observation_term_equals_closed_form_for_a_point_mass_belief():
+    """With a (near) zero predicted covariance every sample is the mean, so L_o must equal
+    sum_t log N(o_t | h(mu_t), diag(Gamma(mu_t))^2)."""
+    with jax.enable_x64(True):
+        params = _params("float64", cov_jitter=0.0)
+        n, length = params.config.latent_dim, 4
+        means = jax.random.normal(jax.random.key(3), (length, n + 1), jnp.float64)
+        covs = jnp.broadcast_to(1e-16 * jnp.eye(n + 1), (length, n + 1, n + 1))
+        obs = jax.random.normal(jax.random.key(4), (length, params.config.obs_dim), jnp.float64)
+        got = jax.jit(losses.observation_log_likelihood, static_argnums=4)(
+            params, F.Belief(means, covs), obs, jax.random.key(5), 3
+        )
+        want = 0.0
+        for t in range(length):
+            h = np.asarray(models.observe(params, means[t, :n]))
+            g = np.asarray(models.obs_std(params, means[t, :n]))
+            want += np.sum(_normal_logpdf(np.asarray(obs[t]), h, g))
+        np.testing.assert_allclose(got, want, rtol=1e-6)
+
+
+def test_alpha_multiplies_the_negated_observation_term():
+    params = _params()
+    batch = _batch(params)
+    key = jax.random.key(7)
+    value0, m0 = _loss_and_metrics(params, batch, key, LossConfig(alpha=0.0))
+    value2, m2 = _loss_and_metrics(params, batch, key, LossConfig(alpha=2.0))
+    np.testing.assert_allclose(value0, m0["L_m"], rtol=1e-6)
+    np.testing.assert_allclose(value2, -2.0 * m2["L_o"] + m2["L_m"], rtol=1e-5)
+    np.testing.assert_allclose(jax.jit(losses.loss, static_argnums=3)(params, batch, key, LossConfig(alpha=2.0)), value2, rtol=1e-6)
+
+
+def test_gradients_of_both_losses_are_finite_and_informative():
+    params = _params()
+    batch = _batch(params)
+    key = jax.random.key(8)
+
+    def l_o(p):
+        return -losses.loss_and_metrics(p, batch, key, LossConfig(alpha=1.0))[1]["L_o"]
+
+    def l_m(p):
+        return losses.loss(p, batch, key, LossConfig(alpha=0.0))
+
+    for fn in (l_o, l_m):
+        grads = jax.jit(jax.grad(fn))(params)
+        leaves = jax.tree.leaves(grads)
+        assert all(np.all(np.isfinite(np.asarray(g))) for g in leaves)
+        dyn = grads.state["dynamics"]["hidden_gates"]["kernel"][...]
+        assert np.max(np.abs(np.asarray(dyn))) > 0  # the loss reaches the GRU through the filter
+        if fn is l_o:
+            obs_head = grads.state["observation"]["out"]["kernel"][...]
+            assert np.max(np.abs(np.asarray(obs_head))) > 0
+
+
+def test_loss_is_deterministic_for_a_key_and_varies_with_it():
+    params = _params()
+    batch = _batch(params)
+    loss = jax.jit(losses.loss)
+    a = loss(params, batch, jax.random.key(1))
+    b = loss(params, batch, jax.random.key(1))
+    c = loss(params, batch, jax.random.key(2))
+    assert float(a) == float(b) and float(a) != float(c)

@@ -1,0 +1,108 @@
+"""The world model (activetouch/models.py): analytic and autodiff Jacobians, noise heads, params."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from activetouch import models
+from activetouch.config import ModelConfig
+
+SMALL = dict(latent_dim=10, obs_dim=4, action_dim=3, hidden_dim=16, n_layers=3)
+
+
+def _point(config, seed=1):
+    dtype = jnp.dtype(config.dtype)
+    k1, k2, k3 = jax.random.split(jax.random.key(seed), 3)
+    s = 0.7 * jax.random.normal(k1, (config.latent_dim,), dtype)
+    a = jax.random.normal(k2, (config.action_dim,), dtype)
+    m = jax.random.uniform(k3, (), dtype)
+    return s, m, a
+
+
+@jax.jit
+def _perturbed(params, key, scale=0.3):
+    """Params with random non-zero weights everywhere (the noise read-outs start at zero)."""
+    leaves, treedef = jax.tree.flatten(params)
+    keys = jax.random.split(key, len(leaves))
+    leaves = [x + scale * jax.random.normal(k, x.shape, x.dtype) for x, k in zip(leaves, keys)]
+    return jax.tree.unflatten(treedef, leaves)
+
+
+@pytest.mark.parametrize("dtype, tol", [("float32", 1e-5), ("float64", 1e-12)])
+def test_analytic_gru_jacobian_equals_jacfwd(dtype, tol):
+    with jax.enable_x64(dtype == "float64"):
+        config = ModelConfig(dtype=dtype, **SMALL)
+        params = _perturbed(models.init_params(jax.random.key(0), config), jax.random.key(5))
+        jac_s, jac_m = jax.jit(jax.jacfwd(models.dynamics, 1)), jax.jit(jax.jacfwd(models.dynamics, 2))
+        dyn_jac = jax.jit(models.dynamics_jacobian)
+        for seed in range(2):
+            s, m, a = _point(config, seed)
+            s_next, f_s, f_m = dyn_jac(params, s, m, a)
+            np.testing.assert_allclose(s_next, jax.jit(models.dynamics)(params, s, m, a), rtol=tol, atol=tol)
+            np.testing.assert_allclose(f_s, jac_s(params, s, m, a), atol=tol)
+            np.testing.assert_allclose(f_m, jac_m(params, s, m, a), atol=tol)
+
+
+def test_jacobians_equal_finite_differences():
+    with jax.enable_x64(True):
+        config = ModelConfig(dtype="float64", **SMALL)
+        params = _perturbed(models.init_params(jax.random.key(0), config), jax.random.key(6))
+        s, m, a = _point(config)
+        eps = 1e-6
+        basis = np.eye(config.latent_dim)
+        dyn, obs = jax.jit(models.dynamics), jax.jit(models.observe)
+        fd_s = np.stack([(dyn(params, s + eps * e, m, a) - dyn(params, s - eps * e, m, a)) / (2 * eps) for e in basis], axis=1)
+        fd_m = (dyn(params, s, m + eps, a) - dyn(params, s, m - eps, a)) / (2 * eps)
+        fd_h = np.stack([(obs(params, s + eps * e) - obs(params, s - eps * e)) / (2 * eps) for e in basis], axis=1)
+        _, f_s, f_m = jax.jit(models.dynamics_jacobian)(params, s, m, a)
+        o, h = jax.jit(models.observe_jacobian)(params, s)
+        np.testing.assert_allclose(f_s, fd_s, atol=1e-7)
+        np.testing.assert_allclose(f_m, fd_m, atol=1e-7)
+        np.testing.assert_allclose(h, fd_h, atol=1e-7)
+        np.testing.assert_allclose(o, models.observe(params, s), atol=1e-12)
+        assert np.max(np.abs(f_s)) > 1e-2 and np.max(np.abs(h)) > 1e-2  # not trivially zero
+
+
+def test_noise_heads_positive_with_floor_and_initial_values():
+    config = ModelConfig(std_floor=0.01, init_process_std=0.05, init_obs_std=0.5, **SMALL)
+    params = models.init_params(jax.random.key(0), config)
+    s, m, a = _point(config)
+    np.testing.assert_allclose(models.process_std(params, s, m, a), 0.05, rtol=1e-5)
+    np.testing.assert_allclose(models.obs_std(params, s), 0.5, rtol=1e-5)
+    # Far-out weights drive the raw output to -inf: the std stays at (not below) the floor.
+    params = jax.tree.map(lambda x: x - 100.0, params)
+    q = models.process_std(params, 10 * s, m, a)
+    r = models.obs_std(params, 10 * s)
+    assert q.shape == (config.latent_dim,) and r.shape == (config.obs_dim,)
+    assert np.all(np.asarray(q) >= 0.01) and np.all(np.asarray(r) >= 0.01)
+
+
+def test_params_is_a_pytree_with_static_config():
+    config = ModelConfig(**SMALL)
+    params = models.init_params(jax.random.key(0), config)
+    leaves = jax.tree.leaves(params)
+    assert leaves and all(isinstance(x, jax.Array) and x.dtype == jnp.float32 for x in leaves)
+    doubled = jax.tree.map(lambda x: 2 * x, params)
+    assert doubled.config == config and doubled.graphdef == params.graphdef
+    s, m, a = _point(config)
+    out = jax.jit(models.dynamics)(params, s, m, a)
+    batched = jax.vmap(models.dynamics, in_axes=(None, 0, 0, 0))(params, s[None], m[None], a[None])
+    np.testing.assert_allclose(batched[0], out, rtol=1e-6, atol=1e-6)
+
+
+def test_paper_default_sizes():
+    config = ModelConfig()
+    params = models.init_params(jax.random.key(0), config)
+    s, m, a = _point(config)
+    s_next, f_s, f_m, q = params.linearise_dynamics(s, m, a)
+    o, h, r = params.linearise_observation(s)
+    assert s_next.shape == (128,) and f_s.shape == (128, 128) and f_m.shape == (128,) and q.shape == (128,)
+    assert o.shape == (13,) and h.shape == (13, 128) and r.shape == (13,)
+    module = params.module()
+    assert len(module.observation.blocks) + 1 == 5 and module.observation.inp.kernel.shape == (128, 128)
+
+
+def test_float64_without_x64_raises():
+    with pytest.raises(ValueError, match="float64"):
+        models.init_params(jax.random.key(0), ModelConfig(dtype="float64", **SMALL))
