@@ -1,0 +1,279 @@
+"""Information-gathering MPC (paper section 3.2): random-shooting over simulated beliefs.
+
+    plan(params, belief, key, config) -> (action f32[A], PlanInfo)
+
+1. K candidate action sequences f32[K, H, A]: Gaussian random walks of the fingertip, i.e. i.i.d.
+   N(0, action_std_m^2) displacement steps, clipped per axis to +-action_limit_m and, when a
+   `tip_position` is passed and the config has a workspace box, so that the tip stays inside it.
+2. One simulated world per plan (common random numbers, default): a state x_0 ~ b_0 and process
+   and observation noise shared by all K candidates, so candidates differ only by their actions.
+3. For every candidate, the fused belief rollout (`activetouch.belief_rollout`) gives
+   log sigma^m_t, t = 1..H; the cost is J = sum_t log sigma^m_t (normalised units; the argmin is
+   the same in physical units).
+4. The first action of the cheapest sequence is returned (receding horizon: call again next step).
+
+Beyond the paper (both off by default): `warm_start=` the previous plan's best sequence (shifted
+by one step, the last action repeated, replaces one random candidate), and `cem_iterations > 0`,
+which spends the same K rollouts in rounds, re-sampling each round around the elite set
+(cross-entropy method). Every evaluated candidate stays in the argmin, so the returned sequence
+is the cheapest of all K.
+
+Speed: the rollout never builds a Jacobian by autodiff over the latent (analytic GRU Jacobian,
+D = 13 reverse passes for the observation model), keeps the augmented covariance in blocks, and
+skips the predicted covariance of the last `implicit_steps` steps; see `belief_rollout` and
+`python -m activetouch bench plan`.
+
+Batching over environments is the caller's `jax.vmap` over (belief, key[, tip_position]); see
+`plan_batch`. `plan_jit` is `plan` jitted with the config static: it compiles once per config.
+NaN costs are never chosen; they are counted in `PlanInfo.num_nan_costs`, and if all K are NaN the
+returned action is NaN.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from activetouch.belief_rollout import (
+    RolloutNoise,
+    belief_log_sigmas,
+    belief_log_sigmas_reference,
+    sample_states,
+)
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    """Planner settings. Lengths in metres; `horizon` in env steps (the paper gives none)."""
+
+    num_candidates: int = 256  # K (thousands on a GPU)
+    horizon: int = 10  # H
+    action_std_m: float = 0.10  # std of each random-walk step (paper: 10 cm)
+    action_limit_m: float = 0.05  # per-axis clip of each action (robosuite OSC_POSITION delta)
+    workspace_low_m: tuple[float, ...] | None = None  # absolute box for the tip, used with tip_position
+    workspace_high_m: tuple[float, ...] | None = None
+    common_random_numbers: bool = True  # one simulated world shared by all candidates
+    cem_iterations: int = 0  # 0 = the paper's random shooting; else rounds of CEM re-sampling
+    cem_elite_fraction: float = 0.1  # elites = this fraction of the candidates evaluated so far
+    cem_min_std_m: float = 0.005  # floor of the CEM sampling std
+    rollout: str = "fused"  # "fused" (belief_rollout) or "reference" (filter.predict/update)
+    implicit_steps: int = 3  # final steps whose covariance stays implicit (belief_rollout doc)
+    scan_unroll: int = 1  # lax.scan unroll of the explicit steps
+
+    def __post_init__(self):
+        for name in ("num_candidates", "horizon", "implicit_steps", "scan_unroll"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"PlanConfig.{name} must be an int >= 1, got {value!r}")
+        for name in ("action_std_m", "action_limit_m", "cem_min_std_m"):
+            value = getattr(self, name)
+            if not value >= 0:
+                raise ValueError(f"PlanConfig.{name} must be >= 0, got {value!r}")
+        if (self.workspace_low_m is None) != (self.workspace_high_m is None):
+            raise ValueError("PlanConfig.workspace_low_m and workspace_high_m must be given together")
+        if self.workspace_low_m is not None:
+            if len(self.workspace_low_m) != len(self.workspace_high_m) or not all(
+                lo <= hi for lo, hi in zip(self.workspace_low_m, self.workspace_high_m)
+            ):
+                raise ValueError(
+                    f"PlanConfig.workspace_low_m {self.workspace_low_m!r} must be <= "
+                    f"workspace_high_m {self.workspace_high_m!r} per axis"
+                )
+        if not (isinstance(self.cem_iterations, int) and self.cem_iterations >= 0):
+            raise ValueError(f"PlanConfig.cem_iterations must be an int >= 0, got {self.cem_iterations!r}")
+        if self.cem_iterations and self.num_candidates // (self.cem_iterations + 1) < 2:
+            raise ValueError(
+                f"PlanConfig.num_candidates={self.num_candidates} is too small for "
+                f"cem_iterations={self.cem_iterations} (needs >= 2 candidates per round)"
+            )
+        if not 0 < self.cem_elite_fraction <= 1:
+            raise ValueError(f"PlanConfig.cem_elite_fraction must be in (0, 1], got {self.cem_elite_fraction!r}")
+        if self.rollout not in ("fused", "reference"):
+            raise ValueError(f"PlanConfig.rollout must be 'fused' or 'reference', got {self.rollout!r}")
+
+    @property
+    def round_sizes(self) -> tuple[int, ...]:
+        """Candidates per CEM round (one round for random shooting); they sum to num_candidates."""
+        rounds = self.cem_iterations + 1
+        base = self.num_candidates // rounds
+        return (self.num_candidates - base * (rounds - 1),) + (base,) * (rounds - 1)
+
+    def replace(self, **changes) -> "PlanConfig":
+        return dataclasses.replace(self, **changes)
+
+
+class PlanInfo(NamedTuple):
+    """What a plan saw. costs f32[K] (sum_t log sigma^m_t, normalised units), candidates
+    f32[K, H, A], best_index i32[], best_cost f32[], best_sequence f32[H, A], best_log_sigma
+    f32[H], num_nan_costs i32[]."""
+
+    costs: jax.Array
+    candidates: jax.Array
+    best_index: jax.Array
+    best_cost: jax.Array
+    best_sequence: jax.Array
+    best_log_sigma: jax.Array
+    num_nan_costs: jax.Array
+
+
+def clip_to_workspace(actions: jax.Array, tip_position: jax.Array, low, high) -> jax.Array:
+    """Rewrites actions f32[..., H, A] so that tip + cumsum(actions) stays in [low, high]
+    (per axis). Clipping positions is 1-Lipschitz, so per-step action limits still hold."""
+    low = jnp.asarray(low, actions.dtype)
+    high = jnp.asarray(high, actions.dtype)
+    tip = jnp.broadcast_to(jnp.clip(tip_position, low, high), actions.shape)
+    low = jnp.broadcast_to(low, actions.shape)
+    high = jnp.broadcast_to(high, actions.shape)
+    path = jnp.clip(tip + jnp.cumsum(actions, axis=-2), low, high)
+    previous = jnp.concatenate([tip[..., :1, :], path[..., :-1, :]], axis=-2)
+    return path - previous
+
+
+def _constrain(actions, config: PlanConfig, tip_position):
+    actions = jnp.clip(actions, -config.action_limit_m, config.action_limit_m)
+    if tip_position is not None and config.workspace_low_m is not None:
+        actions = clip_to_workspace(actions, tip_position, config.workspace_low_m, config.workspace_high_m)
+    return actions
+
+
+def sample_candidates(key, config: PlanConfig, action_dim: int, tip_position=None, num=None, dtype=jnp.float32):
+    """Random-walk candidates f32[num, H, A] (num defaults to K), clipped (see module doc)."""
+    num = config.num_candidates if num is None else num
+    steps = config.action_std_m * jax.random.normal(key, (num, config.horizon, action_dim), dtype)
+    return _constrain(steps, config, tip_position)
+
+
+def shift_sequence(sequence: jax.Array) -> jax.Array:
+    """Warm start: drop the executed first action, repeat the last one. f32[H, A] -> f32[H, A]."""
+    return jnp.concatenate([sequence[1:], sequence[-1:]], axis=0)
+
+
+def _worlds(key, params, belief, config: PlanConfig, num: int):
+    """Sampled true states f32[num, n+1] and noise (leading axis num; num = 1 with CRN)."""
+    c = params.config
+    dtype = belief.mean.dtype
+    k_x, k_w, k_v = jax.random.split(key, 3)
+    x0 = sample_states(belief, jax.random.normal(k_x, (num, c.state_dim), dtype))
+    noise = RolloutNoise(
+        process=jax.random.normal(k_w, (num, config.horizon, c.state_dim), dtype),
+        obs=jax.random.normal(k_v, (num, config.horizon, c.obs_dim), dtype),
+    )
+    return x0, noise
+
+
+def _evaluate(params, belief, candidates, worlds, world_offset: int, config: PlanConfig):
+    """Costs f32[N] and log sigmas f32[N, H] of candidates f32[N, H, A]."""
+    if config.rollout == "fused":
+        rollout = functools.partial(
+            belief_log_sigmas, implicit_steps=config.implicit_steps, unroll=config.scan_unroll
+        )
+    else:
+        rollout = belief_log_sigmas_reference
+    x0, noise = worlds
+    if config.common_random_numbers:
+        one_world = (x0[0], jax.tree.map(lambda a: a[0], noise))
+        log_sigma = jax.vmap(lambda seq: rollout(params, belief, one_world[0], seq, one_world[1]))(candidates)
+    else:
+        n = candidates.shape[0]
+        x0_r = x0[world_offset : world_offset + n]
+        noise_r = jax.tree.map(lambda a: a[world_offset : world_offset + n], noise)
+        log_sigma = jax.vmap(lambda seq, x, nz: rollout(params, belief, x, seq, nz))(candidates, x0_r, noise_r)
+    return jnp.sum(log_sigma, axis=-1), log_sigma
+
+
+def _check_inputs(params, belief, config: PlanConfig, tip_position, warm_start):
+    c = params.config
+    n1 = c.state_dim
+    if not isinstance(config, PlanConfig):
+        raise TypeError(f"config must be a PlanConfig, got {type(config).__name__}")
+    if belief.mean.shape != (n1,) or belief.cov.shape != (n1, n1):
+        raise ValueError(
+            f"belief must have mean f32[{n1}] and cov f32[{n1},{n1}] (unbatched; vmap for batches), "
+            f"got {belief.mean.shape} and {belief.cov.shape}"
+        )
+    if warm_start is not None and warm_start.shape != (config.horizon, c.action_dim):
+        raise ValueError(f"warm_start must be f32[{config.horizon},{c.action_dim}], got {warm_start.shape}")
+    if tip_position is not None:
+        if config.workspace_low_m is None:
+            raise ValueError("tip_position given but PlanConfig has no workspace box (workspace_low_m/high_m)")
+        if tip_position.shape != (c.action_dim,) or len(config.workspace_low_m) != c.action_dim:
+            raise ValueError(
+                f"tip_position f32[{c.action_dim}] and a {c.action_dim}-axis workspace box expected, got "
+                f"{tip_position.shape} and {len(config.workspace_low_m)} axes"
+            )
+
+
+def plan(params, belief, key, config: PlanConfig = PlanConfig(), *, tip_position=None, warm_start=None):
+    """One receding-horizon planning step.
+
+    params: anything the filter accepts (learned `models.Params`, or a synthetic system);
+    belief: Belief(mean f32[n+1], cov f32[n+1, n+1]) (property last, normalised);
+    key: PRNG key; tip_position: optional f32[A] current fingertip position (metres), used only
+    to clip candidates to the config's workspace box (the belief does not know it);
+    warm_start: optional f32[H, A], the previous call's `info.best_sequence`.
+    Returns (action f32[A], PlanInfo). Pure; jit with `config` static (`plan_jit`).
+    """
+    _check_inputs(params, belief, config, tip_position, warm_start)
+    a_dim = params.config.action_dim
+    dtype = belief.mean.dtype
+    k_worlds, k_cand = jax.random.split(key)
+    num_worlds = 1 if config.common_random_numbers else config.num_candidates
+    worlds = _worlds(k_worlds, params, belief, config, num_worlds)
+    round_keys = jax.random.split(k_cand, len(config.round_sizes))
+
+    # Round 0: the paper's random-walk candidates (plus the shifted previous plan).
+    first = sample_candidates(round_keys[0], config, a_dim, tip_position, config.round_sizes[0], dtype)
+    if warm_start is not None:
+        first = first.at[0].set(_constrain(shift_sequence(warm_start.astype(dtype)), config, tip_position))
+    candidates = first
+    costs, log_sigma = _evaluate(params, belief, first, worlds, 0, config)
+
+    # CEM rounds: Gaussian per (step, axis) fitted to the elites among everything evaluated so far.
+    for r, size in enumerate(config.round_sizes[1:], start=1):
+        num_elite = max(1, int(config.cem_elite_fraction * candidates.shape[0]))
+        safe = jnp.where(jnp.isnan(costs), jnp.inf, costs)
+        elite = candidates[jnp.argsort(safe)[:num_elite]]
+        mean = jnp.mean(elite, axis=0)
+        std = jnp.maximum(jnp.std(elite, axis=0), config.cem_min_std_m)
+        draws = mean[None] + std[None] * jax.random.normal(round_keys[r], (size,) + mean.shape, dtype)
+        new = _constrain(draws, config, tip_position)
+        new_costs, new_log_sigma = _evaluate(params, belief, new, worlds, candidates.shape[0], config)
+        candidates = jnp.concatenate([candidates, new])
+        costs = jnp.concatenate([costs, new_costs])
+        log_sigma = jnp.concatenate([log_sigma, new_log_sigma])
+
+    is_nan = jnp.isnan(costs)
+    best = jnp.argmin(jnp.where(is_nan, jnp.inf, costs))
+    all_nan = jnp.all(is_nan)
+    best_sequence = candidates[best]
+    action = jnp.where(all_nan, jnp.nan, best_sequence[0])
+    info = PlanInfo(
+        costs=costs,
+        candidates=candidates,
+        best_index=best,
+        best_cost=jnp.where(all_nan, jnp.nan, costs[best]),
+        best_sequence=best_sequence,
+        best_log_sigma=log_sigma[best],
+        num_nan_costs=jnp.sum(is_nan.astype(jnp.int32)),
+    )
+    return action, info
+
+
+plan_jit = jax.jit(plan, static_argnames=("config",))
+"""`plan` compiled with `config` static: one compilation per (config, shapes)."""
+
+
+def plan_batch(params, beliefs, keys, config: PlanConfig = PlanConfig(), *, tip_positions=None, warm_starts=None):
+    """`plan` vmapped over environments: beliefs with leading axis B, keys [B], optional
+    tip_positions f32[B, A] and warm_starts f32[B, H, A]. Each env plans its own K candidates."""
+    in_axes = (0, 0, None if tip_positions is None else 0, None if warm_starts is None else 0)
+
+    def one(belief, key, tip, warm):
+        return plan(params, belief, key, config, tip_position=tip, warm_start=warm)
+
+    return jax.vmap(one, in_axes=in_axes)(beliefs, keys, tip_positions, warm_starts)

@@ -1,0 +1,226 @@
+"""Tests of the information-gathering MPC (activetouch/mpc.py, belief_rollout.py,
+gru_jacobian.py, contact_zone.py). Small sizes: the whole file runs in about a minute on 2 cores."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from activetouch import filter as ekf
+from activetouch import models
+from activetouch.belief_rollout import (
+    belief_log_sigmas,
+    belief_log_sigmas_reference,
+    sample_rollout_noise,
+)
+from activetouch.config import ModelConfig
+from activetouch.contact_zone import ContactZoneModel, run_episode
+from activetouch.gru_jacobian import linearise_dynamics_transposed
+from activetouch.mpc import PlanConfig, clip_to_workspace, plan, plan_batch, sample_candidates
+
+SMALL = ModelConfig(latent_dim=16, obs_dim=5, action_dim=3, hidden_dim=16, n_layers=3)
+
+
+def _random_belief(key, n1, scale=0.1):
+    k1, k2 = jax.random.split(key)
+    a = scale * jax.random.normal(k1, (n1, n1))
+    cov = a @ a.T / n1 + 1e-3 * jnp.eye(n1)
+    return ekf.Belief(mean=0.3 * jax.random.normal(k2, (n1,)), cov=cov)
+
+
+def _contact_belief(model, tip=(0.0, 0.0, 0.0)):
+    mean, std = model.initial_belief_mean_std(jnp.asarray(tip))
+    return ekf.Belief(mean=mean, cov=jnp.diag(std * std))
+
+
+@pytest.fixture(scope="module")
+def small_params():
+    return models.init_params(jax.random.key(0), SMALL)
+
+
+def test_transposed_gru_jacobian_equals_models(small_params):
+    s = 0.5 * jax.random.normal(jax.random.key(1), (SMALL.latent_dim,))
+    m, a = jnp.float32(0.7), jnp.array([0.01, -0.03, 0.05])
+    s_next, f_s_t, f_m, q_std = linearise_dynamics_transposed(small_params, s, m, a)
+    ref_next, ref_f_s, ref_f_m = models.dynamics_jacobian(small_params, s, m, a)
+    np.testing.assert_allclose(s_next, ref_next, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(f_s_t.T, ref_f_s, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(f_m, ref_f_m, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(q_std, models.process_std(small_params, s, m, a), rtol=1e-6)
+    # and against autodiff, independently of models.dynamics_jacobian
+    jac = jax.jacfwd(models.dynamics, argnums=(1, 2))(small_params, s, m, a)
+    np.testing.assert_allclose(f_s_t.T, jac[0], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(f_m, jac[1], rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("horizon,implicit_steps", [(1, 1), (4, 1), (4, 3), (4, 4)])
+def test_fused_rollout_equals_filter_predict_update(small_params, horizon, implicit_steps):
+    """The fused rollout (explicit head + implicit tail) equals activetouch.filter's
+    predict/update step by step."""
+    n1 = SMALL.state_dim
+    belief = _random_belief(jax.random.key(2), n1)
+    x0 = belief.mean + 0.1 * jax.random.normal(jax.random.key(3), (n1,))
+    actions = 0.05 * jax.random.normal(jax.random.key(4), (horizon, 3))
+    noise = sample_rollout_noise(jax.random.key(5), horizon, n1, SMALL.obs_dim, jnp.float32)
+    fused = jax.jit(belief_log_sigmas, static_argnames="implicit_steps")(
+        small_params, belief, x0, actions, noise, implicit_steps=implicit_steps)
+    ref = jax.jit(belief_log_sigmas_reference)(small_params, belief, x0, actions, noise)
+    assert fused.shape == (horizon,) and np.all(np.isfinite(fused))
+    np.testing.assert_allclose(fused, ref, rtol=1e-4, atol=1e-5)
+    # the information actually changes over the horizon (the test is not comparing constants)
+    assert horizon == 1 or np.ptp(np.asarray(ref)) > 1e-3
+
+
+def test_fused_rollout_equals_reference_on_contact_zone():
+    """Same on the analytic contact system (generic path: Jacobian transposed from the model)."""
+    model = ContactZoneModel()
+    belief = _contact_belief(model, tip=(0.08, 0.0, 0.0))
+    x0 = belief.mean.at[-1].set(0.8)
+    actions = jnp.tile(jnp.array([[0.02, 0.0, 0.0]]), (5, 1))
+    noise = sample_rollout_noise(jax.random.key(6), 5, 5, 4, jnp.float32)
+    fused = belief_log_sigmas(model, belief, x0, actions, noise)
+    ref = belief_log_sigmas_reference(model, belief, x0, actions, noise)
+    np.testing.assert_allclose(fused, ref, rtol=1e-4, atol=1e-5)
+    assert float(ref[-1]) < float(ref[0]) - 0.5  # the property is being observed
+
+
+def test_chosen_sequence_is_the_argmin_and_replanning_is_deterministic():
+    model = ContactZoneModel()
+    belief = _contact_belief(model, tip=(0.05, 0.0, 0.0))
+    config = PlanConfig(num_candidates=48, horizon=5)
+    planned = jax.jit(plan, static_argnames="config")
+    action, info = planned(model, belief, jax.random.key(7), config)
+    costs = np.asarray(info.costs)
+    assert costs.shape == (48,) and np.all(np.isfinite(costs)) and int(info.num_nan_costs) == 0
+    assert float(info.best_cost) <= costs.min() and costs[int(info.best_index)] == float(info.best_cost)
+    assert np.ptp(costs) > 0.1  # candidates genuinely differ
+    np.testing.assert_array_equal(info.best_sequence, info.candidates[int(info.best_index)])
+    np.testing.assert_array_equal(action, info.best_sequence[0])
+    np.testing.assert_allclose(info.best_cost, np.sum(info.best_log_sigma), rtol=1e-6)
+    again, info2 = planned(model, belief, jax.random.key(7), config)
+    np.testing.assert_array_equal(action, again)
+    np.testing.assert_array_equal(info.costs, info2.costs)
+    other, info3 = planned(model, belief, jax.random.key(8), config)
+    assert not np.array_equal(np.asarray(info.candidates), np.asarray(info3.candidates))
+
+
+def test_cem_and_warm_start_keep_the_argmin_property():
+    model = ContactZoneModel()
+    belief = _contact_belief(model)
+    config = PlanConfig(num_candidates=40, horizon=4, cem_iterations=3)
+    assert sum(config.round_sizes) == 40
+    warm = jnp.tile(jnp.array([[0.05, 0.0, 0.0]]), (4, 1)).at[0].set(jnp.array([0.0, 0.05, 0.0]))
+    action, info = plan(model, belief, jax.random.key(9), config, warm_start=warm)
+    assert info.costs.shape == (40,) and info.candidates.shape == (40, 4, 3)
+    assert float(info.best_cost) <= float(jnp.min(info.costs))
+    # candidate 0 is the shifted previous plan (drop the executed action, repeat the last)
+    np.testing.assert_allclose(info.candidates[0], jnp.tile(jnp.array([[0.05, 0.0, 0.0]]), (4, 1)))
+
+
+def test_candidates_respect_action_limit_and_workspace():
+    config = PlanConfig(num_candidates=64, horizon=8, workspace_low_m=(-0.1, -0.1, 0.0),
+                        workspace_high_m=(0.1, 0.1, 0.2))
+    tip = jnp.array([0.08, -0.09, 0.01])
+    cands = sample_candidates(jax.random.key(10), config, 3, tip_position=tip)
+    assert cands.shape == (64, 8, 3)
+    assert float(jnp.max(jnp.abs(cands))) <= config.action_limit_m + 1e-7
+    path = tip[None, None, :] + jnp.cumsum(cands, axis=1)
+    assert float(jnp.min(path - jnp.array(config.workspace_low_m)[None, None, :])) >= -1e-6
+    assert float(jnp.max(path - jnp.array(config.workspace_high_m)[None, None, :])) <= 1e-6
+    # the walk has the configured spread before clipping saturates it
+    raw = sample_candidates(jax.random.key(10), config.replace(action_limit_m=10.0), 3)
+    assert 0.09 < float(jnp.std(raw)) < 0.11
+    # clip_to_workspace leaves in-box paths unchanged
+    small = 0.001 * jnp.ones((1, 3, 3))
+    np.testing.assert_allclose(clip_to_workspace(small, jnp.zeros(3), (-1, -1, -1), (1, 1, 1)), small, atol=1e-7)
+
+
+@pytest.mark.parametrize(
+    "field,value",
+    [("num_candidates", 0), ("horizon", 0), ("action_std_m", -0.1), ("action_limit_m", -1.0),
+     ("cem_elite_fraction", 0.0), ("rollout", "jacfwd")],
+)
+def test_bad_config_raises_before_compiling(field, value):
+    with pytest.raises(ValueError, match=field):
+        PlanConfig(**{field: value})
+
+
+def test_bad_belief_shape_raises():
+    model = ContactZoneModel()
+    with pytest.raises(ValueError, match="belief"):
+        plan(model, ekf.Belief(jnp.zeros(4), jnp.eye(4)), jax.random.key(0), PlanConfig(num_candidates=4, horizon=2))
+
+
+def test_compiles_once_per_candidates_and_horizon():
+    model = ContactZoneModel()
+    traces = []
+
+    def counted(params, belief, key, config):
+        traces.append(config)
+        return plan(params, belief, key, config)
+
+    planned = jax.jit(counted, static_argnames="config")
+    config = PlanConfig(num_candidates=16, horizon=3)
+    for i in range(3):
+        belief = _contact_belief(model, tip=(0.01 * i, 0.0, 0.0))
+        jax.block_until_ready(planned(model, belief, jax.random.key(i), config))
+    assert len(traces) == 1
+    jax.block_until_ready(planned(model, belief, jax.random.key(0), config.replace(horizon=4)))
+    jax.block_until_ready(planned(model, belief, jax.random.key(0), config.replace(num_candidates=8)))
+    assert len(traces) == 3
+
+
+def test_plan_batch_equals_individual_plans():
+    model = ContactZoneModel()
+    config = PlanConfig(num_candidates=16, horizon=3)
+    beliefs = [_contact_belief(model, tip=(0.03 * i, 0.0, 0.0)) for i in range(3)]
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *beliefs)
+    keys = jax.random.split(jax.random.key(11), 3)
+    actions, infos = plan_batch(model, stacked, keys, config)
+    assert actions.shape == (3, 3) and infos.costs.shape == (3, 16)
+    for i in range(3):
+        a, info = plan(model, beliefs[i], keys[i], config)
+        np.testing.assert_allclose(actions[i], a, atol=1e-7)
+        np.testing.assert_allclose(infos.costs[i], info.costs, rtol=1e-5)
+
+
+def test_nan_costs_are_reported_not_chosen():
+    model = ContactZoneModel()
+    belief = _contact_belief(model)
+    bad = ekf.Belief(mean=belief.mean.at[0].set(jnp.nan), cov=belief.cov)
+    action, info = plan(model, bad, jax.random.key(0), PlanConfig(num_candidates=8, horizon=2))
+    assert int(info.num_nan_costs) == 8 and bool(jnp.all(jnp.isnan(action)))
+
+
+def test_mpc_drives_into_contact_zone_and_shrinks_sigma_faster_than_random():
+    """Closed loop, EKF in the loop: 16 envs, 8 steps, wall 12 cm away (>= 3 full steps).
+    The planner must reach the zone and end with a much smaller property sigma than random
+    actions drawn from the same random-walk distribution."""
+    model = ContactZoneModel()
+    config = PlanConfig(num_candidates=64, horizon=6)
+    num_envs, steps = 16, 8
+    keys = jax.random.split(jax.random.key(12), num_envs)
+    m_true = jax.random.uniform(jax.random.key(13), (num_envs,))
+    tip0 = jnp.zeros(3)
+
+    def mpc(state, belief, key):
+        return plan(model, belief, key, config)[0], state
+
+    def random_actions(state, belief, key):
+        return sample_candidates(key, config, 3, num=1)[0, 0], state
+
+    results = {}
+    for name, policy in (("mpc", mpc), ("random", random_actions)):
+        run = jax.jit(jax.vmap(lambda k, m, policy=policy: run_episode(
+            model, k, m, tip0, steps, policy, jnp.zeros(()))))
+        tips, sigma, mu = run(keys, m_true)
+        results[name] = (np.asarray(tips), np.asarray(sigma), np.asarray(mu))
+    in_zone = {k: np.mean(v[0][:, -1, 0] > model.wall_x_m) for k, v in results.items()}
+    final_log_sigma = {k: np.mean(np.log(v[1][:, -1])) for k, v in results.items()}
+    episode_log_sigma = {k: np.mean(np.log(v[1])) for k, v in results.items()}
+    assert in_zone["mpc"] >= 0.9 and in_zone["mpc"] >= in_zone["random"] + 0.3, in_zone
+    # sigma falls faster: at least 2x smaller at the end (geometric mean), and over the episode
+    assert final_log_sigma["mpc"] < final_log_sigma["random"] - np.log(2.0), final_log_sigma
+    assert episode_log_sigma["mpc"] < episode_log_sigma["random"] - 0.3, episode_log_sigma
+    # and the estimate it converges to is right
+    assert np.mean(np.abs(results["mpc"][2][:, -1] - np.asarray(m_true))) < 0.1
