@@ -28,7 +28,7 @@ the arithmetic, which is what makes the planner fast:
    down to the last explicit covariance: (4 j + 2) n^2 D flops at depth j instead of 4 n^3
    (j = 1: 3 n x n x D products instead of two n^3 ones). The last step also skips the world
    simulation (its observation would only move the mean, which no later step uses).
-3. For the learned GRU, F_s is built transposed (`activetouch.gru_jacobian`: column scalings of
+3. For the learned GRU, F_s is built transposed (`models.GRUCell.jacobian_transposed`: column scalings of
    the stored kernels, a contiguous pass, instead of row scalings of transposed kernels).
 4. Under jit, Jacobians that a call does not use (the world simulation calls the same
    linearisations) are removed by dead-code elimination.
@@ -97,13 +97,11 @@ def _world_step(params, eps, x_s, x_m, a, w, v):
 
 
 def _linearise_dynamics_t(params, s, m, a):
-    """Like params.linearise_dynamics but returning F_s TRANSPOSED, f32[n, n]: for the learned
-    GRU this is built from column scalings of the stored kernels (no transpose, ~7x faster than
-    forming F_s); for any other model the transpose of its F_s."""
-    from activetouch.gru_jacobian import is_learned_gru, linearise_dynamics_transposed
-
-    if is_learned_gru(params):
-        return linearise_dynamics_transposed(params, s, m, a)
+    """Like params.linearise_dynamics but returning F_s TRANSPOSED, f32[n, n]: the model's own
+    `linearise_dynamics_transposed` where it has one (the learned GRU builds it from column
+    scalings of its stored kernels, ~7x faster than forming F_s); else the transpose of its F_s."""
+    if hasattr(params, "linearise_dynamics_transposed"):
+        return params.linearise_dynamics_transposed(s, m, a)
     s_next, f_s, f_m, q_std = params.linearise_dynamics(s, m, a)
     return s_next, f_s.T, f_m, q_std
 

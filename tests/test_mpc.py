@@ -1,5 +1,5 @@
 """Tests of the information-gathering MPC (activetouch/mpc.py, belief_rollout.py,
-gru_jacobian.py, contact_zone.py). Small sizes: the whole file runs in about a minute on 2 cores."""
+contact_zone.py). Small sizes: the whole file runs in about a minute on 2 cores."""
 
 import jax
 import jax.numpy as jnp
@@ -15,7 +15,6 @@ from activetouch.belief_rollout import (
 )
 from activetouch.config import ModelConfig
 from activetouch.contact_zone import ContactZoneModel, run_episode
-from activetouch.gru_jacobian import linearise_dynamics_transposed
 from activetouch.mpc import PlanConfig, clip_to_workspace, plan, plan_batch, sample_candidates
 
 SMALL = ModelConfig(latent_dim=16, obs_dim=5, action_dim=3, hidden_dim=16, n_layers=3)
@@ -41,7 +40,7 @@ def small_params():
 def test_transposed_gru_jacobian_equals_models(small_params):
     s = 0.5 * jax.random.normal(jax.random.key(1), (SMALL.latent_dim,))
     m, a = jnp.float32(0.7), jnp.array([0.01, -0.03, 0.05])
-    s_next, f_s_t, f_m, q_std = linearise_dynamics_transposed(small_params, s, m, a)
+    s_next, f_s_t, f_m, q_std = small_params.linearise_dynamics_transposed(s, m, a)
     ref_next, ref_f_s, ref_f_m = models.dynamics_jacobian(small_params, s, m, a)
     np.testing.assert_allclose(s_next, ref_next, rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(f_s_t.T, ref_f_s, rtol=1e-5, atol=1e-6)
