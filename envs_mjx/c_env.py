@@ -4,6 +4,8 @@ Each env has its own MjModel copy carrying its episode's overrides (the same arr
 backend applies with model.replace).  One env step = one call of a persistent
 `mujoco.rollout.Rollout` over the whole batch for `substeps` physics steps with the servo targets
 held (the controller lives in the MJCF, so no Python runs per physics step); threads = `nthread`.
+The rollout returns every physics step's sensordata, so the observed F/T is their mean over the
+env step (RobotConfig.ft_reading = "mean", the default; "last" keeps the last sample).
 Properties, placements, servo targets and observations come from the same JAX functions as the
 MJX backend (envs_mjx/world.py), jitted once per env.
 Difference from MJX: mujoco.rollout starts each call from the mjSTATE_FULLPHYSICS state, so the
@@ -21,8 +23,8 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from envs_mjx.robot import SENSOR_FORCE, SENSOR_JOINTS, SENSOR_TIP, SENSOR_TORQUE
-from envs_mjx.world import World, initial_ctrl, noise_std, sample_episode, split_reset_key
+from envs_mjx.robot import SENSOR_FT, SENSOR_JOINTS, SENSOR_TIP
+from envs_mjx.world import World, draw_episode, initial_ctrl, noise_std, split_reset_key
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -39,7 +41,11 @@ class CBatchEnv:
     """`batch` envs of one task on C MuJoCo.
 
     reset(key) -> obs f64[B, 13];  step(actions f[B, 3]) -> obs f64[B, 13].
-    After each call: .prop f64[B], .tip_pos f64[B, 3], .t int, .done bool, .sensordata f64[B, 16].
+    After each call: .prop f64[B], .tip_pos f64[B, 3], .t int, .done bool, .sensordata f64[B, 16]
+    (raw, at the last physics step; .obs's F/T is the env-step mean unless RobotConfig.ft_reading
+    = "last").
+    After reset: .episode_params {name: f64[B, ...]} (the task's drawn parameters besides the
+    property, tasks/base.py item 3; {} for most tasks), .overrides {model field: f32[B, ...]}.
     Keys: reset(key) draws env i's episode from jax.random.split(key, batch)[i], exactly like
     jax.vmap(MjxEnv.reset)(jax.random.split(key, batch)), so both backends see the same properties.
     Observation noise uses a numpy generator seeded from the key (not bit-identical to MJX's).
@@ -64,7 +70,7 @@ class CBatchEnv:
         self._state_out = np.zeros((self.batch, self.substeps, self.nstate))
         self._sens_out = np.zeros((self.batch, self.substeps, m.nsensordata))
         self._ctrl = np.zeros((self.batch, self.substeps, m.nu))
-        self._sample = jax.jit(jax.vmap(lambda k: sample_episode(world, split_reset_key(k)[1])))
+        self._sample = jax.jit(jax.vmap(lambda k: draw_episode(world, split_reset_key(k)[1])))
         self._noise_std = np.asarray(noise_std(world), np.float64)
         self._runner = mj_rollout.Rollout(nthread=self.nthread)
         self.state = np.zeros((self.batch, self.nstate))
@@ -86,7 +92,7 @@ class CBatchEnv:
     def reset(self, key: jax.Array) -> np.ndarray:
         """New episodes for the whole batch; returns obs f64[B, 13]."""
         keys = jax.random.split(key, self.batch)
-        prop, overrides, qpos, mocap_pos, mocap_quat = jax.device_get(self._sample(keys))
+        prop, params, overrides, qpos, mocap_pos, mocap_quat = jax.device_get(self._sample(keys))
         base = self.world.model
         if base.nmocap and not (np.allclose(mocap_pos, self._scratch.mocap_pos, atol=1e-6)
                                 and np.allclose(mocap_quat, self._scratch.mocap_quat, atol=1e-6)):
@@ -108,13 +114,17 @@ class CBatchEnv:
             sens[i] = d.sensordata
         self.prop = np.asarray(prop, np.float64)
         self.overrides = {k: np.asarray(v) for k, v in overrides.items()}
+        self.episode_params = {k: np.asarray(v, np.float64) for k, v in params.items()}
         self._rng = np.random.default_rng(int(jax.random.randint(key, (), 0, 2**31 - 1)))
         self.t, self.done = 0, False
         return self._observe(sens)
 
-    def _observe(self, sens: np.ndarray) -> np.ndarray:
+    def _observe(self, sens: np.ndarray, ft: np.ndarray | None = None) -> np.ndarray:
+        """obs from sensordata f64[B, 16] (last physics step); ft f64[B, 6]: the F/T to observe
+        instead of sens's (the env-step mean, RobotConfig.ft_reading)."""
         self.sensordata = sens
-        obs = np.concatenate([sens[:, SENSOR_JOINTS], sens[:, SENSOR_FORCE], sens[:, SENSOR_TORQUE]], axis=1)
+        ft = sens[:, SENSOR_FT] if ft is None else ft
+        obs = np.concatenate([sens[:, SENSOR_JOINTS], ft], axis=1)
         self.tip_pos = sens[:, SENSOR_TIP].copy()
         if self._noise_std.any():
             obs += self._rng.standard_normal(obs.shape) * self._noise_std
@@ -136,7 +146,8 @@ class CBatchEnv:
         self.state[:] = self._state_out[:, -1]
         self.t += 1
         self.done = self.t >= self.world.episode_steps
-        return self._observe(self._sens_out[:, -1])
+        ft = self._sens_out[:, :, SENSOR_FT].mean(axis=1) if self.world.robot.ft_reading == "mean" else None
+        return self._observe(self._sens_out[:, -1].copy(), ft)
 
     def rollout(self, actions: np.ndarray) -> np.ndarray:
         """Step through actions f[B, T, 3]; returns obs f64[B, T, 13]."""

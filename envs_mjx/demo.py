@@ -11,7 +11,8 @@ from envs_mjx.registry import make
 def demo_rollout(task_name: str, backend: str = "c", seed: int = 0, **overrides) -> dict:
     """Roll out the task's hand-engineered policy for one episode.
 
-    Returns a dict: task, property_name, property (ground truth, physical units), steps,
+    Returns a dict: task, property_name, property (ground truth, physical units), episode_params
+    (the task's other drawn parameters, e.g. toppling's foot length and masses; {} for most), steps,
     force_n {min, max, mean} f[3] per axis of the wrist F/T, torque_nm likewise, joint_range_rad
     (max - min per joint, f[7]), tip_start_m / tip_end_m f[3], first_contact_step (first env step
     whose |F/T force - its initial value| exceeds 2 N, or None), obs_finite.
@@ -22,6 +23,7 @@ def demo_rollout(task_name: str, backend: str = "c", seed: int = 0, **overrides)
         env = make(task_name, backend="c", batch=1, nthread=1, **overrides)
         obs0 = env.reset(key)[0]
         prop = float(env.prop[0])
+        params = {k: float(v[0]) for k, v in env.episode_params.items()}
         tip0 = env.tip_pos[0].copy()
         obs = np.stack([env.step(env.policy())[0] for _ in range(env.world.episode_steps)])
         tip1 = env.tip_pos[0].copy()
@@ -32,6 +34,7 @@ def demo_rollout(task_name: str, backend: str = "c", seed: int = 0, **overrides)
         final, obs = jax.jit(env.policy_rollout, static_argnums=1)(state, env.episode_steps)
         obs0, prop, tip0, tip1 = (np.asarray(state.obs), float(state.prop), np.asarray(state.tip_pos),
                                   np.asarray(final.tip_pos))
+        params = {k: float(v) for k, v in state.episode_params.items()}
         obs = np.asarray(obs)
     else:
         raise ValueError(f"unknown backend {backend!r}; valid choices: c, mjx")
@@ -43,6 +46,7 @@ def demo_rollout(task_name: str, backend: str = "c", seed: int = 0, **overrides)
         "task": task_name,
         "property_name": type(env.task).property_name,
         "property": prop,
+        "episode_params": params,
         "steps": int(obs.shape[0]),
         "force_n": stats(force),
         "torque_nm": stats(torque),

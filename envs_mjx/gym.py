@@ -4,7 +4,7 @@ Call `register()` once (envs_mjx/__init__.py does).  Observation f32[13] (7 join
 3 force N, 3 torque N m); action f32[3] fingertip target delta in metres, in [-max_delta, max_delta].
 Reward is 0: these are perception tasks (the paper scores the property estimate; the TD3 baseline
 builds its own reward from an augmented action).  `info["property"]` holds the ground truth
-(not in the observation).  Episodes truncate after the task's `episode_steps`.
+(not in the observation), `info["episode_params"]` the task's other drawn parameters ({} for most).  Episodes truncate after the task's `episode_steps`.
 """
 
 from __future__ import annotations
@@ -48,7 +48,8 @@ class ActiveTouchEnv(gymnasium.Env):
         return obs[0].astype(np.float32), 0.0, False, bool(self._env.done), self._info()
 
     def _info(self) -> dict:
-        return {"property": float(self._env.prop[0]), "tip_pos": self._env.tip_pos[0].copy(), "t": self._env.t}
+        return {"property": float(self._env.prop[0]), "tip_pos": self._env.tip_pos[0].copy(), "t": self._env.t,
+                "episode_params": {k: float(v[0]) for k, v in self._env.episode_params.items()}}
 
     def close(self):
         self._env.close()
@@ -89,7 +90,8 @@ class ActiveTouchVectorEnv(VectorEnv):
                 np.full(self.num_envs, self._env.done), self._info())
 
     def _info(self) -> dict:
-        return {"property": self._env.prop.copy(), "tip_pos": self._env.tip_pos.copy()}
+        return {"property": self._env.prop.copy(), "tip_pos": self._env.tip_pos.copy(),
+                "episode_params": {k: v.copy() for k, v in self._env.episode_params.items()}}
 
     def close_extras(self, **kwargs):
         self._env.close()

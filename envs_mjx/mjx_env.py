@@ -9,12 +9,15 @@ physics simply continues if stepped further.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 from flax import struct
 from mujoco import mjx
 
-from envs_mjx.world import World, clean_obs, initial_ctrl, noise_std, sample_episode, servo_ctrl, split_reset_key
+from envs_mjx.robot import SENSOR_FT
+from envs_mjx.world import World, clean_obs, draw_episode, initial_ctrl, noise_std, servo_ctrl, split_reset_key
 
 
 def _mjx_internals():
@@ -27,11 +30,16 @@ def _mjx_internals():
 class State:
     """One environment (batch it with vmap).
 
-    obs: f32[13] noisy observation (7 joint angles rad, 3 force N, 3 torque N m)
+    obs: f32[13] noisy observation (7 joint angles rad, 3 force N, 3 torque N m; the F/T is the
+        mean over the env step's physics steps unless RobotConfig.ft_reading = "last")
     prop: f32[] ground-truth property (physical units; NOT in obs)
     tip_pos: f32[3] measured fingertip position (m, world; the controller's reference)
     t: i32[] env steps taken this episode;  done: bool[] t >= episode_steps
     data: mjx.Data;  overrides: {model field: f32[...]} this episode's model fields;  key: PRNG key
+    episode_params: {name: f32[...]} the parameters the task drew for this episode besides the
+        property (tasks/base.py item 3; e.g. toppling's foot length and masses; {} for most tasks).
+        Ground truth like `prop`, NOT in obs.  Last field, with a default, so positional
+        construction of the earlier fields still works.
     """
 
     obs: jax.Array
@@ -42,6 +50,7 @@ class State:
     data: mjx.Data
     overrides: dict
     key: jax.Array
+    episode_params: dict = dataclasses.field(default_factory=dict)
 
 
 class MjxEnv:
@@ -69,29 +78,37 @@ class MjxEnv:
     def reset(self, key: jax.Array) -> State:
         """New episode: property, model overrides and object placement drawn from `key`."""
         key, k_ep, k_obs = split_reset_key(key)
-        prop, overrides, qpos, mocap_pos, mocap_quat = sample_episode(self.world, k_ep)
+        ep = draw_episode(self.world, k_ep)
+        overrides = ep.overrides
         model = self._model(overrides)
         data = mjx.make_data(model)
-        data = data.replace(qpos=qpos, mocap_pos=mocap_pos, mocap_quat=mocap_quat,
+        data = data.replace(qpos=ep.qpos, mocap_pos=ep.mocap_pos, mocap_quat=ep.mocap_quat,
                             ctrl=initial_ctrl(self.world))
         with _mjx_internals():
             data = mjx.forward(model, data)
         obs, tip = self._observe(data.sensordata, k_obs)
-        return State(obs=obs, prop=prop, tip_pos=tip, t=jnp.zeros((), jnp.int32),
-                     done=jnp.zeros((), bool), data=data, overrides=overrides, key=key)
+        return State(obs=obs, prop=ep.prop, tip_pos=tip, t=jnp.zeros((), jnp.int32),
+                     done=jnp.zeros((), bool), data=data, overrides=overrides, key=key,
+                     episode_params=ep.episode_params)
 
     def step(self, state: State, action: jax.Array) -> State:
         """One env step (1/control_hz s = `substeps` physics steps); action f32[3] target delta, m."""
         model = self._model(state.overrides)
         data = state.data.replace(ctrl=servo_ctrl(self.world, state.tip_pos, action))
 
-        def physics(d, _):
-            return mjx.step(model, d), None
+        def physics(carry, _):
+            d, ft_sum = carry
+            d = mjx.step(model, d)
+            return (d, ft_sum + d.sensordata[SENSOR_FT]), None
 
+        ft0 = jnp.zeros(SENSOR_FT.stop - SENSOR_FT.start, data.sensordata.dtype)
         with _mjx_internals():
-            data, _ = jax.lax.scan(physics, data, None, length=self.world.substeps)
+            (data, ft_sum), _ = jax.lax.scan(physics, (data, ft0), None, length=self.world.substeps)
+        sensordata = data.sensordata
+        if self.world.robot.ft_reading == "mean":  # RobotConfig.ft_reading
+            sensordata = sensordata.at[SENSOR_FT].set(ft_sum / self.world.substeps)
         key, k_obs = jax.random.split(state.key)
-        obs, tip = self._observe(data.sensordata, k_obs)
+        obs, tip = self._observe(sensordata, k_obs)
         t = state.t + 1
         return state.replace(obs=obs, tip_pos=tip, t=t, done=t >= self.episode_steps, data=data, key=key)
 

@@ -62,6 +62,7 @@ FLANGE_OFFSET_M = 0.107  # along link 7's z
 ARMATURE = (5.0, 2.5, 1.67, 1.25, 1.0, 0.83, 0.71)  # robosuite: 5 / i
 DAMPING = (0.1, 0.1, 0.1, 0.1, 0.1, 0.01, 0.01)
 FRICTIONLOSS = 0.1
+FT_READINGS = ("mean", "last")  # RobotConfig.ft_reading choices
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,6 +95,24 @@ class RobotConfig:
     env-rate correlation 0.95), elliptic halves that (0.16, 0.987) and the slope of force vs mass
     (4.6 N/kg) approaches mu g = 4.9.  No fluid forces (robosuite's air drag is negligible for
     these motions and costly in MJX).
+
+    F/T read-out (`ft_reading`): "mean" (default) observes the force and torque AVERAGED over the
+    env step's `substeps` physics steps, like a real F/T sensor whose anti-aliasing low-pass
+    (or the driver's averaging of its ~1 kHz samples) precedes the 20 Hz read-out; "last" observes
+    the sample of the env step's last physics step.  Measured (toppling push, sliding object):
+    the last-step sample chatters with std ~1 N, the env-step mean ~0.2 N.  Joint angles and the
+    tip position are always the last physics step's.  Both backends do the same (C: the mean of
+    mujoco.rollout's per-step sensordata; MJX: a running sum inside the substep scan).
+
+    Speed (C backend, height task, batch 64, measured side by side in one process on the shared
+    2-core machine, physics steps per CPU second): default ~164k; joint_frictionloss_nm = 0
+    ~222k (+35 %: without friction loss the arm has no constraint rows in free motion, so the
+    solver is skipped; with it, 7 rows every step); pyramidal cone, 3-5 solver iterations,
+    thread-pool chunk size or nthread 1/4: within +-3 % (the solver converges in a few
+    iterations; contacts are rare in free motion).  The F/T sensors cost ~8 % (mj_rnePostConstraint
+    each step); one mujoco.rollout call per env step costs ~9 % over one call for a whole horizon
+    (cold solver warm start and dispatch), which the tip-relative action needs (the servo target
+    depends on the tip position measured at each env step).  We keep robosuite's friction loss.
     """
 
     control_hz: float = 20.0
@@ -111,6 +130,8 @@ class RobotConfig:
     ft_mass_kg: float = 0.05  # F/T sensor housing (between flange and finger)
     finger_mass_kg: float = 0.10
     finger_length_m: float = 0.10  # from the F/T body to the fingertip sphere's centre
+    ft_reading: str = "mean"  # "mean": F/T averaged over the env step's physics steps; "last": last sample
+    joint_frictionloss_nm: float = FRICTIONLOSS  # robosuite's Panda value; see the speed note above
 
     @property
     def substeps(self) -> int:
@@ -126,11 +147,15 @@ class RobotConfig:
                   "ft_mass_kg", "finger_mass_kg", "finger_length_m"):
             if not getattr(self, f) > 0:
                 raise ValueError(f"{f} must be > 0, got {getattr(self, f)}")
+        if not (np.isfinite(self.joint_frictionloss_nm) and self.joint_frictionloss_nm >= 0):
+            raise ValueError(f"joint_frictionloss_nm must be finite and >= 0, got {self.joint_frictionloss_nm}")
         if self.posture_stiffness_nm_per_rad < 0:
             raise ValueError(f"posture_stiffness_nm_per_rad must be >= 0, got {self.posture_stiffness_nm_per_rad}")
         if any(lo >= hi for lo, hi in zip(self.workspace_low_m, self.workspace_high_m)):
             raise ValueError(f"workspace_low_m must be below workspace_high_m, got "
                              f"{self.workspace_low_m} vs {self.workspace_high_m}")
+        if self.ft_reading not in FT_READINGS:
+            raise ValueError(f"ft_reading must be one of {FT_READINGS}, got {self.ft_reading!r}")
         if self.cone not in ("pyramidal", "elliptic"):
             raise ValueError(f"cone must be 'pyramidal' or 'elliptic', got {self.cone!r}")
         for f in ("solver_iterations", "ls_iterations"):
@@ -154,7 +179,7 @@ def robot_mjcf(cfg: RobotConfig, task: Task, spring_ref: np.ndarray, tip_quat: n
             f'<body name="link{i + 1}" pos="{pos}" quat="{quat}" gravcomp="1">'
             f'<inertial pos="{_vec(com)}" mass="{mass}" diaginertia="{_vec(inertia)}"/>'
             f'<joint name="joint{i + 1}" range="{lo} {hi}" armature="{ARMATURE[i]}" damping="{DAMPING[i]}" '
-            f'frictionloss="{FRICTIONLOSS}" stiffness="{cfg.posture_stiffness_nm_per_rad}" springref="{spring_ref[i]:.9g}"/>'
+            f'frictionloss="{cfg.joint_frictionloss_nm:.9g}" stiffness="{cfg.posture_stiffness_nm_per_rad}" springref="{spring_ref[i]:.9g}"/>'
             f'<geom class="visual" fromto="0 0 -0.05 0 0 0.05" size="0.05"/>'
         )
     L = cfg.finger_length_m
@@ -216,6 +241,7 @@ SENSOR_JOINTS = slice(0, 7)
 SENSOR_FORCE = slice(7, 10)
 SENSOR_TORQUE = slice(10, 13)
 SENSOR_TIP = slice(13, 16)
+SENSOR_FT = slice(7, 13)  # force and torque together (what ft_reading averages)
 OBS_DIM = 13  # 7 joint angles (rad) + 3 force (N) + 3 torque (N m)
 
 

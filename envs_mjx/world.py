@@ -5,6 +5,7 @@ so both backends draw the same properties and compute the same controls and obse
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -51,22 +52,43 @@ def split_reset_key(key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     return key, k_ep, k_obs
 
 
-def sample_episode(world: World, key: jax.Array):
-    """One episode's randomisation (pure JAX).
+class Episode(NamedTuple):
+    """One episode's randomisation: prop f32[], episode_params {name: f32[...]}, model overrides
+    {field: f32[...]}, reset qpos f32[nq], mocap_pos f32[nmocap,3], mocap_quat f32[nmocap,4]."""
 
-    Returns (prop f32[], overrides {field: f32[...]}, qpos f32[nq], mocap_pos f32[nmocap,3],
-    mocap_quat f32[nmocap,4])."""
+    prop: jax.Array
+    episode_params: dict
+    overrides: dict
+    qpos: jax.Array
+    mocap_pos: jax.Array
+    mocap_quat: jax.Array
+
+
+def draw_episode(world: World, key: jax.Array) -> Episode:
+    """One episode's randomisation (pure JAX; both backends vmap it over the batch's keys).
+
+    The task's params reach model_overrides / place_objects only if it drew any (tasks.base, 3-5)."""
     m = world.model
     k_prop, k_place = jax.random.split(key)
-    prop = world.task.sample_property(k_prop)
-    overrides = {k: jnp.asarray(v, jnp.float32) for k, v in world.task.model_overrides(m, prop).items()}
+    prop, params = world.task.sample_episode(k_prop)
+    prop = jnp.asarray(prop, jnp.float32)
+    params = {k: jnp.asarray(v, jnp.float32) for k, v in params.items()}
+    extra = (params,) if params else ()
+    overrides = {k: jnp.asarray(v, jnp.float32) for k, v in world.task.model_overrides(m, prop, *extra).items()}
     qpos = jnp.asarray(m.qpos0, jnp.float32).at[:7].set(jnp.asarray(world.start_qpos_arm, jnp.float32))
     mocap_pos = jnp.asarray(m.body_pos[m.body_mocapid >= 0][np.argsort(m.body_mocapid[m.body_mocapid >= 0])],
                             jnp.float32).reshape(m.nmocap, 3)
     mocap_quat = jnp.asarray(m.body_quat[m.body_mocapid >= 0][np.argsort(m.body_mocapid[m.body_mocapid >= 0])],
                              jnp.float32).reshape(m.nmocap, 4)
-    qpos, mocap_pos, mocap_quat = world.task.place_objects(m, k_place, prop, qpos, mocap_pos, mocap_quat)
-    return prop, overrides, qpos, mocap_pos, mocap_quat
+    qpos, mocap_pos, mocap_quat = world.task.place_objects(m, k_place, prop, qpos, mocap_pos, mocap_quat, *extra)
+    return Episode(prop, params, overrides, qpos, mocap_pos, mocap_quat)
+
+
+def sample_episode(world: World, key: jax.Array):
+    """`draw_episode` without the episode parameters (the original 5-tuple):
+    (prop, overrides, qpos, mocap_pos, mocap_quat)."""
+    e = draw_episode(world, key)
+    return e.prop, e.overrides, e.qpos, e.mocap_pos, e.mocap_quat
 
 
 def servo_ctrl(world: World, tip_pos: jax.Array, action: jax.Array) -> jax.Array:

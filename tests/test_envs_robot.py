@@ -112,3 +112,26 @@ def test_observation_noise_is_configurable():
     d = noisy.reset(key) - clean.reset(key)
     np.testing.assert_allclose(d.std(axis=0), [0.01] * 7 + [0.5] * 3 + [0.05] * 3, rtol=0.3)
     np.testing.assert_allclose(noisy.prop, clean.prop)  # same episode, only the sensors differ
+
+
+@pytest.mark.parametrize("reading", ["mean", "last"])
+def test_ft_observation_is_the_env_step_mean_or_last_sample(reading):
+    """RobotConfig.ft_reading: the observed F/T is the mean over the env step's physics steps
+    (default) or the last step's sample; checked against a plain mj_step loop from the same state."""
+    env = registry.make("height", backend="c", batch=1, ft_reading=reading)
+    env.reset(jax.random.key(0))
+    m = env.models[0]
+    d = mujoco.MjData(m)
+    action = np.array([[0.05, 0.0, -0.05]])  # accelerating from rest: the F/T changes within the step
+    mujoco.mj_setState(m, d, env.state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    d.ctrl[:] = env.servo_ctrl(action)[0]
+    samples = []
+    for _ in range(env.world.substeps):
+        mujoco.mj_step(m, d)
+        samples.append(d.sensordata[7:13].copy())
+    samples = np.asarray(samples)
+    obs = env.step(action)
+    expected = samples.mean(0) if reading == "mean" else samples[-1]
+    np.testing.assert_allclose(obs[0, 7:13], expected, rtol=1e-9, atol=1e-9)
+    assert np.abs(samples.mean(0) - samples[-1]).max() > 0.05  # the two readings do differ here
+    np.testing.assert_allclose(env.sensordata[0, 7:13], samples[-1], rtol=1e-9, atol=1e-9)  # raw: last step

@@ -1,6 +1,7 @@
 """The task interface: a new physical property is ONE new file in envs_mjx/tasks/.
 
-STATUS: READY (interface stable since 2026-12-12 02:20 UTC; later changes stay backward compatible).
+STATUS: READY (interface stable since 2026-12-12 02:20 UTC; later changes stay backward compatible;
+03:10 UTC: per-episode parameters, `sample_episode` / `episode_params`, items 3-5).
 
 How a task plugs in
 -------------------
@@ -26,8 +27,23 @@ before anything compiles).  The robot, the table, the controller, the sensors an
 3. ``sample_property(key) -> f32[]``: the property for ONE episode in physical units
    (default: uniform in ``config.property_range``).  The backends vmap it, so every reset of
    every batch element draws its own value.
-4. ``model_overrides(model, prop) -> dict[str, f32[...]]``: the per-episode physical change as a
-   pure JAX function of the property.  Keys are ``mujoco.MjModel`` / ``mjx.Model`` field names
+   Tasks whose property is DERIVED from several physical parameters override
+   ``sample_episode(key) -> (prop f32[], episode_params {name: f32[...]})`` instead: it draws the
+   parameters (e.g. the toppling object's foot length and masses, each from its own config range)
+   and returns the property computed from them; ``config.property_range`` must still bound the
+   derived property (consumers normalise by it; TopplingConfig.validate checks it).
+   Default: ``(sample_property(key), {})``.  The key
+   set and shapes of ``episode_params`` must not depend on the key.  Both backends keep them next
+   to the property (``State.episode_params`` dict of f32[...] per env; ``CBatchEnv.episode_params``
+   dict of f64[B, ...]) for tests and diagnostics; like the property they are NOT observed.
+   ``episode_params_for(prop) -> episode_params``: the parameters of the task's canonical episode
+   with this property, used when a caller gives only a property (e.g. a test or a renderer
+   forcing ``prop``); default ``{}``.
+4. ``model_overrides(model, prop, episode_params=None) -> dict[str, f32[...]]``: the per-episode
+   physical change as a pure JAX function of the property (and of the episode's parameters, for
+   tasks that draw them; the env passes them only when ``sample_episode`` returned a non-empty
+   dict, so a task that draws none may define ``model_overrides(self, model, prop)``).
+   Keys are ``mujoco.MjModel`` / ``mjx.Model`` field names
    (e.g. ``body_mass``); values are the FULL field arrays (same shape as the field) for this
    episode.  The key set and shapes must not depend on ``prop``.  ``model`` is the compiled
    C ``mujoco.MjModel`` (host numpy) and only provides base values and ids at trace time.
@@ -43,9 +59,10 @@ before anything compiles).  The robot, the table, the controller, the sensors an
      writing the primary fields, or recompiling the MJCF with the new value); see
      ``tests/test_task_mass.py`` for the pattern.
    Default: ``{}`` (no model change).
-5. ``place_objects(model, key, prop, qpos, mocap_pos, mocap_quat)``: pure JAX; returns the
-   reset ``(qpos f32[nq], mocap_pos f32[nmocap,3], mocap_quat f32[nmocap,4])`` with the task's
-   objects placed (free-joint qpos or mocap pose).  The arm's qpos entries arrive already set;
+5. ``place_objects(model, key, prop, qpos, mocap_pos, mocap_quat, episode_params=None)``: pure
+   JAX; returns the reset ``(qpos f32[nq], mocap_pos f32[nmocap,3], mocap_quat f32[nmocap,4])``
+   with the task's objects placed (free-joint qpos or mocap pose); ``episode_params`` is passed
+   under the same rule as for ``model_overrides``.  The arm's qpos entries arrive already set;
    use ``joint_qpos_slice`` / ``mocap_index`` for addresses.  Default: unchanged.
    NOTE: the C backend (batched ``mujoco.rollout``) carries no per-env mocap state and raises if
    a task moves mocap bodies; to place a static object per episode use a ``body_pos`` override
@@ -56,6 +73,15 @@ before anything compiles).  The robot, the table, the controller, the sensors an
    the env clips it to +-``max_delta_m`` per axis).  It must not read the property.
 7. ``name`` (registry name, e.g. ``"mass"``), ``property_name`` (e.g. ``"mass_kg"``) class
    attributes.
+
+A property derived from several drawn parameters (see ``toppling.py``)::
+
+    def sample_episode(self, key):
+        k1, k2 = jax.random.split(key)
+        params = {"foot_length_m": jax.random.uniform(k1, (), jnp.float32, *self.config.foot_length_range_m),
+                  "total_mass_kg": jax.random.uniform(k2, (), jnp.float32, *self.config.total_mass_range_kg)}
+        return threshold_from(params), params
+    def model_overrides(self, model, prop, episode_params=None): ...   # reads episode_params
 
 Minimal example (a new file ``envs_mjx/tasks/friction.py``)::
 
@@ -83,7 +109,8 @@ Running and testing a task (both backends share the compiled model ``env.world.m
 
     import envs_mjx.registry as registry
     env = registry.make("mass", backend="c", batch=16)   # C MuJoCo, numpy, fast on a CPU
-    obs = env.reset(jax.random.key(0))                    # f64[16, 13]; env.prop f64[16]
+    obs = env.reset(jax.random.key(0))                    # f64[16, 13]; env.prop f64[16],
+                                                          # env.episode_params {name: f64[16, ...]}
     obs = env.step(env.policy())                          # hand-engineered actions f64[16, 3]
     env.models[i], env.state[i]                           # env i's MjModel (with overrides) and
                                                           # mjSTATE_FULLPHYSICS state (mj_setState)
@@ -194,12 +221,23 @@ class Task:
         lo, hi = self.config.property_range
         return jax.random.uniform(key, (), jnp.float32, lo, hi)
 
-    def model_overrides(self, model: mujoco.MjModel, prop: jax.Array) -> dict[str, jax.Array]:
+    def sample_episode(self, key: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
+        """(prop f32[], episode_params {name: f32[...]}) of one episode.  Default: the property
+        from `sample_property` and no further parameters."""
+        return self.sample_property(key), {}
+
+    def episode_params_for(self, prop: jax.Array) -> dict[str, jax.Array]:
+        """Parameters of the canonical episode whose property is `prop`.  Default: none."""
+        return {}
+
+    def model_overrides(self, model: mujoco.MjModel, prop: jax.Array,
+                        episode_params: dict[str, jax.Array] | None = None) -> dict[str, jax.Array]:
         """Full per-episode model field arrays (see module docstring). Default: none."""
         return {}
 
     def place_objects(self, model: mujoco.MjModel, key: jax.Array, prop: jax.Array,
-                      qpos: jax.Array, mocap_pos: jax.Array, mocap_quat: jax.Array
+                      qpos: jax.Array, mocap_pos: jax.Array, mocap_quat: jax.Array,
+                      episode_params: dict[str, jax.Array] | None = None
                       ) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Reset pose of the task's objects: (qpos f32[nq], mocap_pos f32[nmocap,3], mocap_quat f32[nmocap,4])."""
         return qpos, mocap_pos, mocap_quat

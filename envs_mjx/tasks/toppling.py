@@ -5,12 +5,13 @@ The upright stands on the table with its back face towards the robot; the foot s
 forward (+x, away from the finger) along the table.  The ground truth is the quasi-static
 threshold h* = d / mu of toppling_physics.py (d: horizontal distance from the centre of mass to
 the foot's front bottom edge, mu: object-table friction), with a nearly frictionless
-finger-object contact (0.01) so that the push is horizontal.  Each episode draws h*
-uniformly in `property_range`; the object with that threshold is the one-parameter family of
-toppling_physics.shape_for_threshold: the foot's share of the fixed total mass falls linearly
-from `foot_mass_fraction_range[0]` to `[1]` across the range and the foot length follows
-(defaults, 1 kg in all: a foot sticking out 1.3 cm with 0.5 kg in the foot plate at h* = 4 cm,
-to 6.7 cm with 0.2 kg at h* = 14 cm).
+finger-object contact (0.01) so that the push is horizontal.  Each episode draws the object's
+parameters independently, each uniform in its config range: the foot length L, the foot's share
+r of the total mass, and the total mass M (which cancels in h* but varies the sliding force
+mu M g, so that force says nothing about h*); the property h* = (W/2 + (1 - r/2) L) / mu is derived
+from them (`sample_episode`; the parameters are kept in State.episode_params /
+CBatchEnv.episode_params).  Defaults: L in [1, 6.5] cm, r in [0.2, 0.5], M in [0.8, 1.6] kg give
+h* in [3.5, 13.7] cm (`property_range`, which must contain the derived range: validate checks it).
 
 Every contact is an explicit <pair>: finger-upright and finger-foot (friction 0.01),
 upright-table and foot-table (friction `table_friction`).  The per-episode model change resizes
@@ -39,7 +40,7 @@ import numpy as np
 
 from envs_mjx.tasks import toppling_physics as tp
 from envs_mjx.tasks.base import (FINGER_GEOM, FINGER_RADIUS_M, TABLE_GEOM, TABLE_TOP_Z, Task,
-                                 TaskConfig, register_task)
+                                 TaskConfig, joint_qpos_slice, register_task)
 
 UPRIGHT_BODY, FOOT_BODY = "lobject", "lobject_foot_body"
 UPRIGHT_GEOM, FOOT_GEOM = "lobject_upright", "lobject_foot"
@@ -48,13 +49,17 @@ FREE_JOINT = "lobject_free"
 
 @dataclasses.dataclass(frozen=True)
 class TopplingConfig(TaskConfig):
-    """property_range: toppling height h* (m above the table; uniform).
+    """property_range: the range of the toppling height h* (m above the table); it must contain the
+    h* the parameter ranges below can produce (h* rises with the foot length and falls with the
+    foot's mass share; validate names the derived range).  h* is derived, hence not uniform.
 
     Object: upright_size_m = (thickness W along the push, depth B, total height H) in m; the foot
     plate under it has depth B, thickness `foot_thickness_m` and sticks out in front of the upright
-    by a length set by h* (toppling_physics.py has the layout).  total_mass_kg is
-    the same for every object (so the sliding force mu M g carries no information about h*);
-    foot_mass_fraction_range: the foot's share of it at the lowest / highest h*.  The object's back
+    by the foot length L (toppling_physics.py has the layout).  Per episode, independently and
+    uniformly: foot_length_range_m (L, m), foot_mass_fraction_range (r = foot plate mass / total),
+    total_mass_range_kg (M; cancels in h*, so the sliding force mu M g carries no information about
+    h*).  The canonical object of a given h* (`episode_params_for`, used when only a property is
+    given) has the middle r and M and the L that gives that h*.  The object's back
     face is at x = object_back_x_m, centred on y = object_y_m.
     table_friction: object-table friction mu (h* = d / mu).  finger_friction: finger-object, small
     so that the push is horizontal: it raises the true threshold above h* by at most
@@ -63,25 +68,27 @@ class TopplingConfig(TaskConfig):
     for pyramidal pairs with friction 1e-3).
     table_solref: MuJoCo solref (time constant s, damping ratio) of the object-table contacts.
     MuJoCo's contact stiffness is per unit mass, so a stiffer contact trades F/T chatter for less
-    sinking under hard presses (measured, C backend: 20 ms: sliding F/T x sample std 1.1 N, worst
-    penetration in 200 random-action episodes 9.5 mm; 15 ms: 1.4 N, 5.9 mm; 10 ms: 2.0 N,
+    sinking under hard presses (measured with a 1 kg object, C backend, F/T sampled at the last
+    physics step: 20 ms: sliding F/T x std 1.1 N, worst penetration in 200 random-action episodes 9.5 mm; 15 ms: 1.4 N, 5.9 mm; 10 ms: 2.0 N,
     2.2 mm).  The default keeps MuJoCo's 20 ms: the F/T is the learned filter's signal.
 
     Policy: staircase of taps from tap_start_height_m (fingertip centre above the table), each
     tap_forward_m forward over tap_push_steps env steps, then tap_rise_m up over tap_rise_steps;
     heights capped at tap_max_height_m.  The first tap starts tap_standoff_m behind the face.
     Episode: 160 env steps = 8 s: the staircase reaches the cap after 13 taps = 91 steps, and the
-    highest-threshold object (14 cm) has fallen past 60 deg by step ~141.
+    highest-threshold objects (13.7 cm, lightest and heaviest) have fallen past 60 deg by the end
+    (tests/test_task_toppling.py).
     The start tip position is behind the face at the first tap's height.
     """
 
-    property_range: tuple[float, float] = (0.04, 0.14)
+    property_range: tuple[float, float] = (0.035, 0.137)
     episode_steps: int = 160
     start_tip_pos_m: tuple[float, float, float] = (0.42, 0.0, 0.03)
     upright_size_m: tuple[float, float, float] = (0.02, 0.08, 0.22)
     foot_thickness_m: float = 0.02
-    total_mass_kg: float = 1.0
-    foot_mass_fraction_range: tuple[float, float] = (0.5, 0.2)
+    foot_length_range_m: tuple[float, float] = (0.01, 0.065)
+    foot_mass_fraction_range: tuple[float, float] = (0.2, 0.5)
+    total_mass_range_kg: tuple[float, float] = (0.8, 1.6)
     table_friction: float = 0.5
     table_solref: tuple[float, float] = (0.02, 1.0)
     finger_friction: float = 0.01
@@ -99,11 +106,14 @@ class TopplingConfig(TaskConfig):
         super().validate()
         if len(self.upright_size_m) != 3 or not all(np.isfinite(x) and x > 0 for x in self.upright_size_m):
             raise ValueError(f"upright_size_m must be 3 positive sizes, got {self.upright_size_m}")
-        if len(self.foot_mass_fraction_range) != 2 or not all(0 < r < 1 for r in self.foot_mass_fraction_range):
-            raise ValueError(f"foot_mass_fraction_range must be 2 values in (0, 1), got {self.foot_mass_fraction_range}")
+        for f, low_min, high_max in (("foot_length_range_m", 0.005, np.inf), ("foot_mass_fraction_range", 0.0, 1.0),
+                                     ("total_mass_range_kg", 0.0, np.inf)):
+            r = tuple(getattr(self, f))
+            if not (len(r) == 2 and np.isfinite(r[0]) and np.isfinite(r[1]) and low_min < r[0] < r[1] < high_max):
+                raise ValueError(f"{f} must be (low, high) with {low_min} < low < high < {high_max}, got {r}")
         lo, hi = self.property_range
         w, _, h = self.upright_size_m
-        for f in ("foot_thickness_m", "total_mass_kg", "table_friction",
+        for f in ("foot_thickness_m", "table_friction",
                   "tap_rise_m", "tap_forward_m", "tap_standoff_m"):
             if not (np.isfinite(getattr(self, f)) and getattr(self, f) > 0):
                 raise ValueError(f"{f} must be finite and > 0, got {getattr(self, f)}")
@@ -119,12 +129,15 @@ class TopplingConfig(TaskConfig):
         if not hi + 0.01 + FINGER_RADIUS_M <= h:
             raise ValueError(f"property_range high + 1 cm + finger radius must fit on the upright (height {h} m), "
                              f"got {self.property_range}")
-        grid = np.linspace(lo, hi, 101)
-        feet = np.asarray(_shape(self, grid).foot_length_m)
+        d_lo, d_hi = self.derived_property_range()
+        if not (lo <= d_lo + 1e-9 and d_hi <= hi + 1e-9):
+            raise ValueError(f"property_range {self.property_range} must contain the toppling heights "
+                             f"[{d_lo:.6g}, {d_hi:.6g}] m that foot_length_range_m, foot_mass_fraction_range, "
+                             f"table_friction and the upright thickness {w} produce")
+        feet = np.asarray(_canonical_params(self, np.linspace(lo, hi, 101))["foot_length_m"])
         if not feet.min() >= 0.005:
-            raise ValueError(f"property_range {self.property_range} with foot_mass_fraction_range "
-                             f"{self.foot_mass_fraction_range}, table_friction {self.table_friction} and upright "
-                             f"thickness {w} needs a foot shorter than 5 mm (min {feet.min():.4f} m)")
+            raise ValueError(f"property_range {self.property_range}: its canonical objects (middle mass share and "
+                             f"mass) need a foot shorter than 5 mm (min {feet.min():.4f} m)")
         for f in ("tap_push_steps", "tap_rise_steps"):
             if int(getattr(self, f)) != getattr(self, f) or getattr(self, f) < 1:
                 raise ValueError(f"{f} must be a positive integer, got {getattr(self, f)}")
@@ -135,13 +148,30 @@ class TopplingConfig(TaskConfig):
             raise ValueError(f"start_tip_pos_m must start behind the object's back face (x < "
                              f"{self.object_back_x_m - FINGER_RADIUS_M}), got {self.start_tip_pos_m}")
 
+    def derived_property_range(self) -> tuple[float, float]:
+        """(lowest, highest) h* (m) the parameter ranges produce: the shortest foot with the heaviest
+        foot plate, the longest foot with the lightest (h* is monotone in both; M cancels)."""
+        w, mu = self.upright_size_m[0], self.table_friction
+        (l_lo, l_hi), (r_lo, r_hi) = self.foot_length_range_m, self.foot_mass_fraction_range
+        h = lambda length, r: float(tp.toppling_height_m(length, 1 - r, r, w, mu))  # noqa: E731
+        return h(l_lo, r_hi), h(l_hi, r_lo)
 
-def _shape(c: TopplingConfig, toppling_height_m) -> tp.LShape:
-    """The object (foot length, masses) whose threshold is `toppling_height_m`."""
-    return tp.shape_for_threshold(
-        toppling_height_m, threshold_range_m=c.property_range,
-        foot_mass_fraction_range=c.foot_mass_fraction_range, total_mass_kg=c.total_mass_kg,
-        upright_thickness_m=c.upright_size_m[0], table_friction=c.table_friction)
+
+def _shape_of(params: dict) -> tp.LShape:
+    """The object of episode parameters {foot_length_m, foot_mass_fraction, total_mass_kg}."""
+    r, m = params["foot_mass_fraction"], params["total_mass_kg"]
+    return tp.LShape(params["foot_length_m"], (1 - r) * m, r * m)
+
+
+def _canonical_params(c: TopplingConfig, toppling_height_m) -> dict:
+    """Parameters of the canonical object of threshold `toppling_height_m` (m, numpy or JAX array):
+    the middle foot mass share and total mass, and the foot length that gives that threshold."""
+    xp = np if isinstance(toppling_height_m, (np.ndarray, np.generic, float, int)) else jnp
+    h = xp.asarray(toppling_height_m)
+    r = float(np.mean(c.foot_mass_fraction_range))
+    return {"foot_length_m": tp.foot_length_for_threshold_m(h, r, c.upright_size_m[0], c.table_friction),
+            "foot_mass_fraction": xp.full_like(h, r),
+            "total_mass_kg": xp.full_like(h, float(np.mean(c.total_mass_range_kg)))}
 
 
 @register_task
@@ -152,12 +182,27 @@ class TopplingTask(Task):
     config: TopplingConfig
 
     def shape(self, toppling_height_m) -> tp.LShape:
-        """The L-object (foot_length_m, upright_mass_kg, foot_mass_kg) for a threshold (m)."""
-        return _shape(self.config, toppling_height_m)
+        """The canonical L-object (foot_length_m, upright_mass_kg, foot_mass_kg) of a threshold (m)."""
+        return _shape_of(_canonical_params(self.config, toppling_height_m))
+
+    @staticmethod
+    def shape_of(episode_params: dict) -> tp.LShape:
+        """The L-object of episode parameters {foot_length_m, foot_mass_fraction, total_mass_kg}."""
+        return _shape_of(episode_params)
+
+    def threshold_of(self, episode_params: dict):
+        """h* (m) of episode parameters: toppling_physics.toppling_height_m of their object."""
+        s = _shape_of(episode_params)
+        return tp.toppling_height_m(s.foot_length_m, s.upright_mass_kg, s.foot_mass_kg,
+                                    self.config.upright_size_m[0], self.config.table_friction)
 
     def nominal_height_m(self) -> float:
         """The threshold of the object written in the MJCF (the middle of property_range)."""
         return float(np.mean(self.config.property_range))
+
+    def nominal_episode_params(self) -> dict:
+        """Parameters of the object written in the MJCF: the canonical object of nominal_height_m()."""
+        return {k: float(v) for k, v in _canonical_params(self.config, float(self.nominal_height_m())).items()}
 
     # -- MJCF -----------------------------------------------------------------------------------
     def mjcf_worldbody(self) -> str:
@@ -165,7 +210,7 @@ class TopplingTask(Task):
         c = self.config
         w, b, h = c.upright_size_m
         t = c.foot_thickness_m
-        s = self.shape(self.nominal_height_m())
+        s = self.shape_of(self.nominal_episode_params())
         foot_len, m_u, m_f = float(s.foot_length_m), float(s.upright_mass_kg), float(s.foot_mass_kg)
         return (
             f'<body name="{UPRIGHT_BODY}" pos="{c.object_back_x_m + w / 2:.9g} {c.object_y_m:.9g} {TABLE_TOP_Z + (h + t) / 2:.9g}">'
@@ -196,19 +241,39 @@ class TopplingTask(Task):
     def _ids(model: mujoco.MjModel) -> tp.LObjectIds:
         return tp.lobject_ids(model, UPRIGHT_BODY, FOOT_BODY, FOOT_GEOM)
 
-    def model_overrides(self, model: mujoco.MjModel, prop: jax.Array) -> dict[str, jax.Array]:
-        """Foot size/position, both boxes' mass and inertia, and the derived constants for h* = prop (m)."""
+    def sample_episode(self, key: jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
+        """Foot length, foot mass share and total mass drawn independently, uniform in their config
+        ranges.  Returns (h* f32[] m, derived from them; {foot_length_m, foot_mass_fraction,
+        total_mass_kg}: f32[] each)."""
         c = self.config
-        return tp.lobject_model_fields(model, self._ids(model), self.shape(prop), upright_size_m=c.upright_size_m,
+        k_len, k_frac, k_mass = jax.random.split(key, 3)
+        params = {
+            "foot_length_m": jax.random.uniform(k_len, (), jnp.float32, *c.foot_length_range_m),
+            "foot_mass_fraction": jax.random.uniform(k_frac, (), jnp.float32, *c.foot_mass_fraction_range),
+            "total_mass_kg": jax.random.uniform(k_mass, (), jnp.float32, *c.total_mass_range_kg),
+        }
+        return jnp.asarray(self.threshold_of(params), jnp.float32), params
+
+    def episode_params_for(self, prop: jax.Array) -> dict[str, jax.Array]:
+        """The canonical object of threshold `prop` (m): middle mass share and mass, foot length solved."""
+        return _canonical_params(self.config, prop)
+
+    def model_overrides(self, model: mujoco.MjModel, prop: jax.Array,
+                        episode_params: dict[str, jax.Array] | None = None) -> dict[str, jax.Array]:
+        """Foot size/position, both boxes' mass and inertia, and the derived constants of the episode's
+        object (`episode_params`; if None or empty, the canonical object of h* = prop)."""
+        c = self.config
+        params = episode_params if episode_params else self.episode_params_for(prop)
+        return tp.lobject_model_fields(model, self._ids(model), self.shape_of(params), upright_size_m=c.upright_size_m,
                                        foot_thickness_m=c.foot_thickness_m)
 
-    def place_objects(self, model, key, prop, qpos, mocap_pos, mocap_quat):
+    def place_objects(self, model, key, prop, qpos, mocap_pos, mocap_quat, episode_params=None):
         """The object upright on the table, back face at object_back_x_m (no random placement)."""
         c = self.config
         w, _, h = c.upright_size_m
         pose = jnp.asarray([c.object_back_x_m + w / 2, c.object_y_m, TABLE_TOP_Z + (h + c.foot_thickness_m) / 2,
                             1.0, 0.0, 0.0, 0.0], jnp.float32)
-        return qpos.at[free_joint_qpos_slice(model)].set(pose), mocap_pos, mocap_quat
+        return qpos.at[joint_qpos_slice(model, FREE_JOINT)].set(pose), mocap_pos, mocap_quat
 
     # -- hand-engineered baseline ---------------------------------------------------------------
     def tap_waypoint(self, t: jax.Array) -> jax.Array:
@@ -238,18 +303,9 @@ class TopplingTask(Task):
         return (self.tap_waypoint(t) - tip_pos).astype(jnp.float32)
 
 
-def free_joint_qpos_slice(model: mujoco.MjModel) -> slice:
-    """qpos slice (7 entries: position m, quaternion wxyz) of the object's free joint."""
-    j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, FREE_JOINT)
-    if j < 0 or int(model.jnt_type[j]) != int(mujoco.mjtJoint.mjJNT_FREE):
-        raise ValueError(f"model has no free joint named {FREE_JOINT!r}")
-    adr = int(model.jnt_qposadr[j])
-    return slice(adr, adr + 7)
-
-
 def object_tilt_rad(model: mujoco.MjModel, qpos) -> jax.Array:
     """f32[...]: angle between the object's up axis and the world's (rad); qpos f[..., nq]."""
-    q = jnp.asarray(qpos)[..., free_joint_qpos_slice(model)][..., 3:7]
+    q = jnp.asarray(qpos)[..., joint_qpos_slice(model, FREE_JOINT)][..., 3:7]
     q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
     up_z = 1.0 - 2.0 * (q[..., 1] ** 2 + q[..., 2] ** 2)
     return jnp.arccos(jnp.clip(up_z, -1.0, 1.0))

@@ -28,11 +28,10 @@ object tip slightly earlier: pushed by the robot finger at 4 cm/s it starts tipp
 below h* (40 objects; 1.5-2.4 mm at 2 cm/s, 1-8 mm at 8 cm/s); tests/test_task_toppling.py
 checks that it slides 1 cm below h* and topples 1 cm above.
 
-Per-episode object.  The task's interface passes one scalar (the property h*) to the model
-change, so the object is a one-parameter family of h*: the foot's share of the (fixed) total
-mass goes linearly from `foot_mass_fraction_range[0]` at the lowest h* to `[1]` at the highest,
-and the foot length is solved from d = mu h*.  Keeping M fixed keeps the sliding force mu M g
-the same for every object, so a filter cannot read h* off the sliding force alone.
+Per-episode object.  The task draws the foot length L, the foot's mass share r and the total
+mass M independently (each uniform in a config range) and derives h* from them (toppling.py);
+M cancels in h*, and varying it varies the sliding force mu M g, so a filter cannot read h* off
+the sliding force alone.
 """
 
 from __future__ import annotations
@@ -72,19 +71,6 @@ def foot_length_for_threshold_m(toppling_height_m_, foot_mass_fraction, upright_
     """Inverse of `toppling_height_m` for the foot length (m), given r = m_f / M."""
     lever_m = table_friction * toppling_height_m_
     return (lever_m - upright_thickness_m / 2) / (1 - foot_mass_fraction / 2)
-
-
-def shape_for_threshold(toppling_height_m_, *, threshold_range_m, foot_mass_fraction_range,
-                        total_mass_kg, upright_thickness_m, table_friction) -> LShape:
-    """The object of the one-parameter family whose threshold is `toppling_height_m_` (m).
-
-    foot_mass_fraction_range: (r at threshold_range_m[0], r at threshold_range_m[1]), linear between.
-    """
-    lo, hi = threshold_range_m
-    s = (toppling_height_m_ - lo) / (hi - lo)
-    r = foot_mass_fraction_range[0] + s * (foot_mass_fraction_range[1] - foot_mass_fraction_range[0])
-    foot_length = foot_length_for_threshold_m(toppling_height_m_, r, upright_thickness_m, table_friction)
-    return LShape(foot_length, (1 - r) * total_mass_kg, r * total_mass_kg)
 
 
 # -- rigid-body quantities -----------------------------------------------------------------------
