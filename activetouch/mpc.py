@@ -166,7 +166,17 @@ def _worlds(key, params, belief, config: PlanConfig, num: int):
     return x0, noise
 
 
-def _evaluate(params, belief, candidates, worlds, world_offset: int, config: PlanConfig):
+def vmap_candidates(rollout_one, params, belief, candidates, x0, noise, per_candidate_world: bool):
+    """log sigma f32[N, H] of `rollout_one(params, belief, sequence, x0, noise)` over candidates
+    f32[N, H, A]; x0/noise are shared by all (common random numbers) or one per candidate.
+    The default candidate map of `plan`; `activetouch.sharding` swaps in a device-split one."""
+    world_axis = 0 if per_candidate_world else None
+    return jax.vmap(rollout_one, in_axes=(None, None, 0, world_axis, world_axis))(
+        params, belief, candidates, x0, noise
+    )
+
+
+def _evaluate(params, belief, candidates, worlds, world_offset: int, config: PlanConfig, map_candidates):
     """Costs f32[N] and log sigmas f32[N, H] of candidates f32[N, H, A]."""
     if config.rollout == "fused":
         rollout = functools.partial(
@@ -174,15 +184,19 @@ def _evaluate(params, belief, candidates, worlds, world_offset: int, config: Pla
         )
     else:
         rollout = belief_log_sigmas_reference
+
+    def rollout_one(p, b, seq, x, nz):
+        return rollout(p, b, x, seq, nz)
+
     x0, noise = worlds
     if config.common_random_numbers:
-        one_world = (x0[0], jax.tree.map(lambda a: a[0], noise))
-        log_sigma = jax.vmap(lambda seq: rollout(params, belief, one_world[0], seq, one_world[1]))(candidates)
+        x0, noise = x0[0], jax.tree.map(lambda a: a[0], noise)
     else:
         n = candidates.shape[0]
-        x0_r = x0[world_offset : world_offset + n]
-        noise_r = jax.tree.map(lambda a: a[world_offset : world_offset + n], noise)
-        log_sigma = jax.vmap(lambda seq, x, nz: rollout(params, belief, x, seq, nz))(candidates, x0_r, noise_r)
+        x0 = x0[world_offset : world_offset + n]
+        noise = jax.tree.map(lambda a: a[world_offset : world_offset + n], noise)
+    log_sigma = map_candidates(rollout_one, params, belief, candidates, x0, noise,
+                               not config.common_random_numbers)
     return jnp.sum(log_sigma, axis=-1), log_sigma
 
 
@@ -208,14 +222,17 @@ def _check_inputs(params, belief, config: PlanConfig, tip_position, warm_start):
             )
 
 
-def plan(params, belief, key, config: PlanConfig = PlanConfig(), *, tip_position=None, warm_start=None):
+def plan(params, belief, key, config: PlanConfig = PlanConfig(), *, tip_position=None, warm_start=None,
+         map_candidates=vmap_candidates):
     """One receding-horizon planning step.
 
     params: anything the filter accepts (learned `models.Params`, or a synthetic system);
     belief: Belief(mean f32[n+1], cov f32[n+1, n+1]) (property last, normalised);
     key: PRNG key; tip_position: optional f32[A] current fingertip position (metres), used only
     to clip candidates to the config's workspace box (the belief does not know it);
-    warm_start: optional f32[H, A], the previous call's `info.best_sequence`.
+    warm_start: optional f32[H, A], the previous call's `info.best_sequence`;
+    map_candidates: how the belief rollouts map over candidates (`vmap_candidates`; see
+    `activetouch.sharding.plan_sharded` for the candidates split over devices).
     Returns (action f32[A], PlanInfo). Pure; jit with `config` static (`plan_jit`).
     """
     _check_inputs(params, belief, config, tip_position, warm_start)
@@ -231,7 +248,7 @@ def plan(params, belief, key, config: PlanConfig = PlanConfig(), *, tip_position
     if warm_start is not None:
         first = first.at[0].set(_constrain(shift_sequence(warm_start.astype(dtype)), config, tip_position))
     candidates = first
-    costs, log_sigma = _evaluate(params, belief, first, worlds, 0, config)
+    costs, log_sigma = _evaluate(params, belief, first, worlds, 0, config, map_candidates)
 
     # CEM rounds: Gaussian per (step, axis) fitted to the elites among everything evaluated so far.
     for r, size in enumerate(config.round_sizes[1:], start=1):
@@ -242,7 +259,8 @@ def plan(params, belief, key, config: PlanConfig = PlanConfig(), *, tip_position
         std = jnp.maximum(jnp.std(elite, axis=0), config.cem_min_std_m)
         draws = mean[None] + std[None] * jax.random.normal(round_keys[r], (size,) + mean.shape, dtype)
         new = _constrain(draws, config, tip_position)
-        new_costs, new_log_sigma = _evaluate(params, belief, new, worlds, candidates.shape[0], config)
+        new_costs, new_log_sigma = _evaluate(params, belief, new, worlds, candidates.shape[0], config,
+                                              map_candidates)
         candidates = jnp.concatenate([candidates, new])
         costs = jnp.concatenate([costs, new_costs])
         log_sigma = jnp.concatenate([log_sigma, new_log_sigma])
@@ -264,7 +282,7 @@ def plan(params, belief, key, config: PlanConfig = PlanConfig(), *, tip_position
     return action, info
 
 
-plan_jit = jax.jit(plan, static_argnames=("config",))
+plan_jit = jax.jit(plan, static_argnames=("config", "map_candidates"))
 """`plan` compiled with `config` static: one compilation per (config, shapes)."""
 
 

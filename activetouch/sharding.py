@@ -34,7 +34,6 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from activetouch import mpc, train
 from activetouch.data import sample_batch
-from activetouch.belief_rollout import RolloutNoise, belief_log_sigmas, belief_log_sigmas_reference, sample_states
 
 AXIS = "devices"
 
@@ -190,50 +189,20 @@ def plan_batch_sharded(params, beliefs, keys, config: mpc.PlanConfig, mesh: Mesh
 # ----------------------------------------------------------- MPC, one env's candidates sharded
 
 
-def _constrain(actions, config: mpc.PlanConfig, tip_position):
-    """The clip of `mpc.plan` (per-axis limit, then the workspace box when a tip is given)."""
-    actions = jnp.clip(actions, -config.action_limit_m, config.action_limit_m)
-    if tip_position is not None and config.workspace_low_m is not None:
-        actions = mpc.clip_to_workspace(actions, tip_position, config.workspace_low_m, config.workspace_high_m)
-    return actions
-
-
-def _sample_worlds(key, params, belief, config: mpc.PlanConfig, num: int):
-    """x0 f32[num, n+1] and RolloutNoise (leading num), drawn exactly as `mpc.plan` draws them."""
-    c = params.config
-    dtype = belief.mean.dtype
-    k_x, k_w, k_v = jax.random.split(key, 3)
-    x0 = sample_states(belief, jax.random.normal(k_x, (num, c.state_dim), dtype))
-    noise = RolloutNoise(
-        process=jax.random.normal(k_w, (num, config.horizon, c.state_dim), dtype),
-        obs=jax.random.normal(k_v, (num, config.horizon, c.obs_dim), dtype),
-    )
-    return x0, noise
-
-
-def _evaluate_sharded(params, belief, candidates, worlds, offset: int, config: mpc.PlanConfig, mesh: Mesh):
-    """log sigma f32[N, H] of candidates f32[N, H, A], N/D candidates per device (shard_map)."""
+def sharded_candidates(mesh: Mesh):
+    """A `map_candidates` for `mpc.plan`: the candidates (and, without common random numbers,
+    their worlds) split over the mesh's devices, each device vmapping its N/D (shard_map)."""
     spec = P(_axis(mesh))
-    if config.rollout == "fused":
-        rollout = functools.partial(belief_log_sigmas, implicit_steps=config.implicit_steps, unroll=config.scan_unroll)
-    else:
-        rollout = belief_log_sigmas_reference
-    x0, noise = worlds
-    if config.common_random_numbers:  # one world, replicated; candidates split
-        def local(params, belief, cands, x, nz):
-            return jax.vmap(lambda seq: rollout(params, belief, x, seq, nz))(cands)
 
-        world = (x0[0], jax.tree.map(lambda a: a[0], noise))
-        in_specs = (P(), P(), spec, P(), P())
-    else:  # one world per candidate: worlds split with their candidates
-        n = candidates.shape[0]
-        world = (x0[offset : offset + n], jax.tree.map(lambda a: a[offset : offset + n], noise))
+    def map_candidates(rollout_one, params, belief, candidates, x0, noise, per_candidate_world):
+        world = spec if per_candidate_world else P()
 
-        def local(params, belief, cands, x, nz):
-            return jax.vmap(lambda seq, xi, nzi: rollout(params, belief, xi, seq, nzi))(cands, x, nz)
+        def local(p, b, cands, x, nz):
+            return mpc.vmap_candidates(rollout_one, p, b, cands, x, nz, per_candidate_world)
 
-        in_specs = (P(), P(), spec, spec, spec)
-    return _shard_map(local, mesh, in_specs, spec)(params, belief, candidates, *world)
+        return _shard_map(local, mesh, (P(), P(), spec, world, world), spec)(params, belief, candidates, x0, noise)
+
+    return map_candidates
 
 
 def check_plan_sharded(config: mpc.PlanConfig, mesh: Mesh) -> None:
@@ -252,52 +221,8 @@ def plan_sharded(params, belief, key, config: mpc.PlanConfig, mesh: Mesh, *, tip
     equal `mpc.plan`'s (costs to float rounding). Random shooting, warm start, CEM rounds, CRN on
     or off are all supported. Jit with `config` and `mesh` static (`plan_sharded_jit`)."""
     check_plan_sharded(config, mesh)
-    # mpc.plan's own input checks (shapes, workspace box), at trace time only, nothing computed:
-    jax.eval_shape(lambda p, b, k, t, w: mpc.plan(p, b, k, config, tip_position=t, warm_start=w),
-                   params, belief, key, tip_position, warm_start)
-    a_dim = params.config.action_dim
-    dtype = belief.mean.dtype
-    candidate_spec = NamedSharding(mesh, P(_axis(mesh)))
-    k_worlds, k_cand = jax.random.split(key)
-    worlds = _sample_worlds(k_worlds, params, belief, config,
-                            1 if config.common_random_numbers else config.num_candidates)
-    round_keys = jax.random.split(k_cand, len(config.round_sizes))
-
-    first = mpc.sample_candidates(round_keys[0], config, a_dim, tip_position, config.round_sizes[0], dtype)
-    if warm_start is not None:
-        first = first.at[0].set(_constrain(mpc.shift_sequence(warm_start.astype(dtype)), config, tip_position))
-    candidates = jax.lax.with_sharding_constraint(first, candidate_spec)
-    log_sigma = _evaluate_sharded(params, belief, candidates, worlds, 0, config, mesh)
-    costs = jnp.sum(log_sigma, axis=-1)
-
-    for r, size in enumerate(config.round_sizes[1:], start=1):  # CEM, as in mpc.plan
-        num_elite = max(1, int(config.cem_elite_fraction * candidates.shape[0]))
-        safe = jnp.where(jnp.isnan(costs), jnp.inf, costs)
-        elite = candidates[jnp.argsort(safe)[:num_elite]]
-        mean = jnp.mean(elite, axis=0)
-        std = jnp.maximum(jnp.std(elite, axis=0), config.cem_min_std_m)
-        draws = mean[None] + std[None] * jax.random.normal(round_keys[r], (size,) + mean.shape, dtype)
-        new = jax.lax.with_sharding_constraint(_constrain(draws, config, tip_position), candidate_spec)
-        new_log_sigma = _evaluate_sharded(params, belief, new, worlds, candidates.shape[0], config, mesh)
-        candidates = jnp.concatenate([candidates, new])
-        log_sigma = jnp.concatenate([log_sigma, new_log_sigma])
-        costs = jnp.concatenate([costs, jnp.sum(new_log_sigma, axis=-1)])
-
-    is_nan = jnp.isnan(costs)
-    best = jnp.argmin(jnp.where(is_nan, jnp.inf, costs))  # over all K: a cross-device reduction
-    all_nan = jnp.all(is_nan)
-    best_sequence = candidates[best]
-    action = jnp.where(all_nan, jnp.nan, best_sequence[0])
-    info = mpc.PlanInfo(
-        costs=costs,
-        candidates=candidates,
-        best_index=best,
-        best_cost=jnp.where(all_nan, jnp.nan, costs[best]),
-        best_sequence=best_sequence,
-        best_log_sigma=log_sigma[best],
-        num_nan_costs=jnp.sum(is_nan.astype(jnp.int32)),
-    )
-    return action, info
+    return mpc.plan(params, belief, key, config, tip_position=tip_position, warm_start=warm_start,
+                    map_candidates=sharded_candidates(mesh))
 
 
 plan_sharded_jit = jax.jit(plan_sharded, static_argnames=("config", "mesh"))
