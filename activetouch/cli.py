@@ -1,4 +1,4 @@
-"""Command line: `activetouch {demo,bench} ...` (also `python -m activetouch`)."""
+"""Command line: `activetouch {train,eval,plot,demo,bench} ...` (also `python -m activetouch`)."""
 
 from __future__ import annotations
 
@@ -20,6 +20,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="run the main job end to end on the CPU with defaults")
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--out", default="runs/demo", help="output directory (default runs/demo)")
+
+    from activetouch.cli_run import add_eval_parser, add_plot_parser, add_train_parser
+
+    add_train_parser(sub)
+    add_eval_parser(sub)
+    add_plot_parser(sub)
 
     bench = sub.add_parser("bench", help="benchmarks; each prints one JSON line per record")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
@@ -43,7 +50,11 @@ def main(argv: list[str] | None = None) -> None:
     if args.command == "demo":
         from activetouch.demo import main as demo_main
 
-        demo_main(seed=args.seed)
+        demo_main(seed=args.seed, out_dir=args.out)
+    elif args.command in ("train", "eval", "plot"):
+        from activetouch.cli_run import run_command
+
+        sys.exit(run_command(args))
     elif args.command == "bench":
         names = BENCH_NAMES if args.bench == "all" else (args.bench,)
         for name in names:

@@ -1,0 +1,199 @@
+"""The training run's configuration: `LoopConfig` (frozen, nested ModelConfig / TrainConfig /
+PlanConfig) and validated `key=value` overrides. Kept free of the filter's imports so that a bad
+command line fails fast (before distrax, MuJoCo or anything compiles).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from activetouch.config import ModelConfig, TrainConfig
+from activetouch.mpc import PlanConfig
+
+METHODS = ("mpc", "hand", "random", "td3")
+BACKENDS = ("c", "mjx")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """One training run. Counts in env steps; `episode_steps=None` keeps the task's default.
+
+    model.property_low/high are overwritten by the task's property range (`resolved`).
+    workspace_low_m/high_m: box (m, world) that keeps the planner's and the random policy's
+    fingertip targets in reach; None = the robot's whole workspace.
+    """
+
+    task: str = "height"
+    method: str = "mpc"
+    backend: str = "c"
+    steps: int = 100_000  # total env steps of training
+    seed: int = 0
+    batch: int = 16  # episodes collected per iteration
+    episode_steps: int | None = None
+    eval_every: int = 10_000  # env steps between evaluations
+    eval_episodes: int = 10
+    eval_at_start: bool = True  # also evaluate the untrained system at env step 0
+    train_steps: int = 200  # Adam steps per iteration
+    refresh_every: int = 1  # iterations between belief refreshes
+    buffer_episodes: int = 1024  # replay capacity (FIFO); covariances dominate its memory
+    nthread: int = 2  # C backend threads
+    workspace_low_m: tuple[float, float, float] | None = None
+    workspace_high_m: tuple[float, float, float] | None = None
+    checkpoint_keep: int = 2
+    warm_start: bool = False  # mpc: seed one candidate with the previous plan, shifted (beyond the paper)
+    model: ModelConfig = ModelConfig()
+    train: TrainConfig = TrainConfig()
+    plan: PlanConfig = PlanConfig()
+
+    def __post_init__(self):
+        from envs_mjx.tasks.base import task_names
+
+        if self.task not in task_names():
+            raise ValueError(f"LoopConfig.task: unknown task {self.task!r}; valid: {', '.join(task_names())}")
+        if self.method not in METHODS:
+            raise ValueError(f"LoopConfig.method: unknown method {self.method!r}; valid: {', '.join(METHODS)}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"LoopConfig.backend: unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}")
+        for name in ("steps", "seed", "eval_every", "eval_episodes", "batch", "train_steps", "refresh_every",
+                     "buffer_episodes", "nthread", "checkpoint_keep"):
+            value = getattr(self, name)
+            low = 0 if name in ("steps", "seed") else 1
+            if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
+                raise ValueError(f"LoopConfig.{name} must be an int >= {low}, got {value!r}")
+        if self.episode_steps is not None and not (isinstance(self.episode_steps, int) and self.episode_steps >= 2):
+            raise ValueError(f"LoopConfig.episode_steps must be None or an int >= 2, got {self.episode_steps!r}")
+        if (self.workspace_low_m is None) != (self.workspace_high_m is None):
+            raise ValueError("LoopConfig.workspace_low_m and workspace_high_m must be given together")
+        if self.train.seq_len >= self.horizon:
+            raise ValueError(f"TrainConfig.seq_len={self.train.seq_len} must be < the episode length {self.horizon}")
+
+    @property
+    def horizon(self) -> int:
+        """T: env steps per episode."""
+        return self.episode_steps if self.episode_steps is not None else _task_default_steps(self.task)
+
+    @property
+    def steps_per_iteration(self) -> int:
+        return self.batch * self.horizon
+
+    @property
+    def iterations(self) -> int:
+        return math.ceil(self.steps / self.steps_per_iteration)
+
+    def env_overrides(self) -> dict:
+        return {} if self.episode_steps is None else {"episode_steps": self.episode_steps}
+
+    def resolved(self) -> "LoopConfig":
+        """model.property_low/high set to the task's range, plan workspace set to the loop's box."""
+        from envs_mjx.tasks.base import get_task_class
+
+        lo, hi = get_task_class(self.task).default_config().property_range
+        low, high = self.workspace_low_m, self.workspace_high_m
+        if low is None:
+            from envs_mjx.robot import RobotConfig
+
+            low, high = RobotConfig().workspace_low_m, RobotConfig().workspace_high_m
+        return dataclasses.replace(
+            self,
+            model=self.model.replace(property_low=float(lo), property_high=float(hi)),
+            plan=self.plan.replace(workspace_low_m=tuple(map(float, low)), workspace_high_m=tuple(map(float, high))),
+        )
+
+
+def _task_default_steps(task: str) -> int:
+    from envs_mjx.tasks.base import get_task_class
+
+    return int(get_task_class(task).default_config().episode_steps)
+
+
+# ------------------------------------------------------------------------------------------------
+# Config <-> dict and `key=value` overrides (validated before anything compiles)
+
+
+def config_to_dict(config) -> dict:
+    return dataclasses.asdict(config)
+
+
+def config_from_dict(cls, d: dict):
+    """Rebuilds a (nested) frozen dataclass from config_to_dict output (lists -> tuples)."""
+    kwargs = {}
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for name, value in d.items():
+        if name not in fields:
+            raise ValueError(f"unknown config field {cls.__name__}.{name}")
+        default = fields[name].default
+        if dataclasses.is_dataclass(default):
+            kwargs[name] = config_from_dict(type(default), value)
+        else:
+            kwargs[name] = tuple(value) if isinstance(value, list) else value
+    return cls(**kwargs)
+
+
+def _parse_value(path: str, text: str, current):
+    """Parses `text` for a field whose current value is `current` (its type decides)."""
+    import ast
+
+    low = text.strip().lower()
+    if low in ("none", "null"):
+        return None
+    if isinstance(current, bool):
+        if low in ("true", "1", "yes"):
+            return True
+        if low in ("false", "0", "no"):
+            return False
+        raise ValueError(f"config field {path} expects true/false, got {text!r}")
+    if isinstance(current, str):
+        return text
+    try:
+        value = ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        value = text
+    if isinstance(current, int) and not (isinstance(value, int) and not isinstance(value, bool)):
+        raise ValueError(f"config field {path} expects an int, got {text!r}")
+    if isinstance(current, float):
+        if not isinstance(value, (int, float)) or isinstance(value, bool):
+            raise ValueError(f"config field {path} expects a number, got {text!r}")
+        value = float(value)
+    if isinstance(current, tuple) or (current is None and isinstance(value, (list, tuple))):
+        if isinstance(value, (int, float)):
+            value = (value,)
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"config field {path} expects a comma-separated tuple, got {text!r}")
+        value = tuple(value)
+    if current is None and isinstance(value, str):
+        # None-valued fields: numbers or tuples only (e.g. episode_steps, workspace_low_m)
+        raise ValueError(f"config field {path} expects a number or tuple, got {text!r}")
+    return value
+
+
+def apply_overrides(config, overrides: list[str]):
+    """`["batch=8", "model.latent_dim=16", "plan.horizon=3", "train.loss.alpha=0.1"]` applied to a
+    nested frozen dataclass, all at once (so the order of related fields does not matter).
+    Raises a one-line ValueError naming the bad field or text."""
+    changes: dict = {}
+    for item in overrides:
+        if "=" not in item or not item.split("=", 1)[0].strip():
+            raise ValueError(f"malformed --config override {item!r} (expected key=value, e.g. model.latent_dim=16)")
+        key, text = (s.strip() for s in item.split("=", 1))
+        obj, node, parts = config, changes, key.split(".")
+        for depth, name in enumerate(parts):
+            names = {f.name for f in dataclasses.fields(obj)}
+            if name not in names:
+                raise ValueError(f"unknown config field {key!r} ({type(obj).__name__} has: {', '.join(sorted(names))})")
+            current = getattr(obj, name)
+            if depth < len(parts) - 1:
+                if not dataclasses.is_dataclass(current):
+                    raise ValueError(f"config field {'.'.join(parts[:depth + 1])!r} has no sub-fields")
+                obj, node = current, node.setdefault(name, {})
+            elif dataclasses.is_dataclass(current):
+                raise ValueError(f"config field {key!r} is a group; set one of its fields, e.g. {key}.<field>=...")
+            else:
+                node[name] = _parse_value(key, text, current)
+    return _replace_nested(config, changes)
+
+
+def _replace_nested(obj, changes: dict):
+    resolved = {k: _replace_nested(getattr(obj, k), v) if isinstance(v, dict) else v for k, v in changes.items()}
+    return dataclasses.replace(obj, **resolved) if resolved else obj

@@ -1,0 +1,44 @@
+"""The schema of DIR/metrics.jsonl: one JSON object per evaluation, appended in order.
+
+Required keys (checked on every write):
+  env_steps int       env steps of training collected before this evaluation
+  mae float|None      mean |final property estimate - truth| over the finite evaluation episodes
+                      (physical units: kg, m); None when every episode was non-finite
+  mae_std float|None  std of that absolute error over the episodes
+  wall_s float        wall time of the run so far (s), summed over resumed sessions
+  task, method str; seed int
+Other keys written by activetouch.loop: iteration, evaluation (0-based index), mae_curve
+(MAE at every step of the episode, f[T+1]), nll (mean -log N(truth | final mean, sigma),
+physical units), eval_nan_episodes, collect_nan_episodes (this iteration),
+collect_nan_episodes_total, train_loss (mean over the iteration's steps), train_skipped (total
+non-finite train steps skipped), buffer_episodes, backend.
+NaN rule: episodes with a NaN/inf anywhere are counted in *_nan_episodes and excluded from
+mae/mae_std/mae_curve/nll and from training.
+"""
+
+from __future__ import annotations
+
+import math
+
+REQUIRED = {"env_steps": int, "mae": (float, type(None)), "mae_std": (float, type(None)), "wall_s": (float, int),
+            "task": str, "method": str, "seed": int}
+# Compared between an interrupted-and-resumed run and an uninterrupted one (all but timing).
+NONDETERMINISTIC = ("wall_s",)
+
+
+def validate_row(row: dict) -> dict:
+    """Raises ValueError naming the first missing or mistyped required key; returns row."""
+    for key, kind in REQUIRED.items():
+        if key not in row:
+            raise ValueError(f"metrics row lacks {key!r}")
+        if not isinstance(row[key], kind) or isinstance(row[key], bool):
+            raise ValueError(f"metrics row {key!r} has type {type(row[key]).__name__}")
+    for key in ("mae", "mae_std"):
+        if row[key] is not None and not math.isfinite(row[key]):
+            raise ValueError(f"metrics row {key!r} is {row[key]} (non-finite values must be None and counted)")
+    return row
+
+
+def comparable(row: dict) -> dict:
+    """The row without its timing fields (for exact-resume comparisons)."""
+    return {k: v for k, v in row.items() if k not in NONDETERMINISTIC}

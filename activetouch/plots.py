@@ -1,0 +1,109 @@
+"""Figures (matplotlib, PNG): MAE vs env steps with a band over seeds (paper Fig. 3) and one
+evaluation episode's property belief, mean +- sigma over time against the truth (Figs. 4-5)."""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+from collections import defaultdict
+
+import numpy as np
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def read_metrics(run_dir: str) -> list[dict]:
+    """Rows of run_dir/metrics.jsonl (see activetouch.metrics for the schema)."""
+    path = os.path.join(run_dir, "metrics.jsonl")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no metrics.jsonl in {run_dir}")
+    with open(path) as f:
+        return [json.loads(line) for line in f if line.strip()]
+
+
+def mae_bands(rows_per_run: list[list[dict]]) -> dict:
+    """{(task, method): (env_steps f[S], mean f[S], low f[S], high f[S], n_seeds)}: per env step,
+    mean and min-max over the runs (seeds) that evaluated there; rows with mae None are skipped."""
+    grouped = defaultdict(lambda: defaultdict(list))
+    for rows in rows_per_run:
+        for r in rows:
+            if r.get("mae") is not None:
+                grouped[(r["task"], r["method"])][r["env_steps"]].append(r["mae"])
+    out = {}
+    for k, by_step in grouped.items():
+        steps = np.array(sorted(by_step))
+        vals = [np.asarray(by_step[s]) for s in steps]
+        out[k] = (steps, np.array([v.mean() for v in vals]), np.array([v.min() for v in vals]),
+                  np.array([v.max() for v in vals]), max(len(v) for v in vals))
+    return out
+
+
+def plot_mae_curves(run_dirs: list[str], out_png: str) -> str:
+    """One panel per task: MAE of the final estimate vs env steps, a line per method (mean over
+    seeds) with a min-max band over seeds."""
+    plt = _pyplot()
+    bands = mae_bands([read_metrics(d) for d in run_dirs])
+    if not bands:
+        raise ValueError(f"no evaluations with a finite MAE in {run_dirs}")
+    tasks = sorted({t for t, _ in bands})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.6), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for (t, method), (steps, mean, low, high, n) in sorted(bands.items()):
+            if t != task:
+                continue
+            line, = ax.plot(steps, mean, marker="o", ms=3, label=f"{method} ({n} seed{'s' if n > 1 else ''})")
+            ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2)
+        ax.set_title(task)
+        ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:g}k" if x else "0")
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("MAE of the final estimate")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(out_png)), exist_ok=True)
+    fig.savefig(out_png, dpi=120)
+    plt.close(fig)
+    return out_png
+
+
+def latest_episode_file(run_dir: str) -> str:
+    """The newest evaluation's episodes file, run_dir/episodes/eval_*.npz."""
+    files = sorted(glob.glob(os.path.join(run_dir, "episodes", "eval_*.npz")))
+    if not files:
+        raise FileNotFoundError(f"no evaluation episodes in {run_dir}/episodes")
+    return files[-1]
+
+
+def plot_episode_belief(npz_path: str, out_png: str, episode: int = 0) -> str:
+    """Property belief mean +- sigma (physical units) over the episode's steps, with the truth,
+    and the fingertip height (m) below it."""
+    plt = _pyplot()
+    d = np.load(npz_path)
+    mean, std, truth = d["property_mean"][episode], d["property_std"][episode], float(d["truth"][episode])
+    tip = d["tip"][episode]
+    t = np.arange(mean.shape[0])
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(6, 5), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    ax.plot(t, mean, color="C0", label="estimate (mean)")
+    ax.fill_between(t, mean - std, mean + std, color="C0", alpha=0.25, label="+- sigma")
+    ax.axhline(truth, color="k", ls="--", label=f"truth {truth:.4g}")
+    ax.set_ylabel("property (physical units)")
+    ax.set_title(f"{d['task']}: one evaluation episode at {int(d['env_steps'])} env steps")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    ax2.plot(t, tip[:, 2], color="C1")
+    ax2.set_ylabel("fingertip z (m)")
+    ax2.set_xlabel("env step")
+    ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(out_png)), exist_ok=True)
+    fig.savefig(out_png, dpi=120)
+    plt.close(fig)
+    return out_png

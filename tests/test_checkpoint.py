@@ -1,0 +1,65 @@
+"""Checkpoints (activetouch/checkpoint.py) and exact resume (activetouch/loop.py): a run stopped
+between iterations and resumed writes the same metrics as an uninterrupted run with the same seed;
+a CPU-written checkpoint restores with an explicit CPU sharding and evaluates."""
+
+import dataclasses
+import json
+
+import jax
+import numpy as np
+
+from activetouch.checkpoint import cpu_sharding, restore_run
+from activetouch.evaluate import evaluate_checkpoint, format_report
+from activetouch.loop import Run
+from activetouch.metrics import comparable
+from tests.test_loop import TINY
+
+# 3 iterations of 3 episodes x 10 steps; an evaluation every 30 env steps (after each iteration).
+CONFIG = dataclasses.replace(TINY, steps=90, eval_at_start=False)
+
+
+def _rows(path):
+    with open(path / "metrics.jsonl") as f:
+        return [json.loads(line) for line in f]
+
+
+def test_resume_after_a_stop_between_iterations_gives_identical_metrics(tmp_path):
+    full = Run.create(CONFIG, str(tmp_path / "full"))
+    full.train(progress=False)
+    full_params = jax.tree.map(np.asarray, full.state.params.state)
+    full.close()
+
+    part = Run.create(CONFIG, str(tmp_path / "part"))
+    part.train(progress=False, stop_after=1)  # "killed" after iteration 1's checkpoint
+    part.close()
+    assert len(_rows(tmp_path / "part")) == 1
+    # A row written after the last checkpoint (a kill between the metrics write and the save) is dropped.
+    with open(tmp_path / "part" / "metrics.jsonl", "a") as f:
+        f.write(json.dumps(dict(_rows(tmp_path / "part")[-1], evaluation=1, env_steps=60)) + "\n")
+    resumed = Run.resume(str(tmp_path / "part"))
+    assert resumed.counters.iteration == 1 and resumed.counters.env_steps == 30
+    resumed.train(progress=False)
+    resumed_params = jax.tree.map(np.asarray, resumed.state.params.state)
+    resumed.close()
+
+    a, b = _rows(tmp_path / "full"), _rows(tmp_path / "part")
+    assert [r["env_steps"] for r in a] == [30, 60, 90]
+    assert [comparable(r) for r in a] == [comparable(r) for r in b]
+    jax.tree.map(np.testing.assert_array_equal, full_params, resumed_params)
+
+
+def test_cpu_checkpoint_restores_with_an_explicit_cpu_sharding_and_evaluates(tmp_path):
+    run = Run.create(dataclasses.replace(CONFIG, steps=30), str(tmp_path / "run"))
+    rows = run.train(progress=False)
+    saved = jax.tree.map(np.asarray, run.state)
+    run.close()
+    config, state, buffer, meta = restore_run(str(tmp_path / "run" / "checkpoints"), sharding=cpu_sharding())
+    assert config == run.config and meta["counters"]["env_steps"] == 30
+    for leaf in jax.tree.leaves(state) + jax.tree.leaves(buffer):
+        assert leaf.sharding.device_set == {jax.devices("cpu")[0]}
+    jax.tree.map(np.testing.assert_array_equal, saved, jax.tree.map(np.asarray, state))
+    row, per_episode = evaluate_checkpoint(str(tmp_path / "run"))
+    # The same evaluation episodes as the run's own evaluation at that env step.
+    assert row["mae"] == rows[-1]["mae"] and row["env_steps"] == 30
+    report = format_report(row, per_episode)
+    assert len(report.splitlines()) == 1 + CONFIG.eval_episodes + 1 and "MAE" in report

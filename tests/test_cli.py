@@ -1,0 +1,78 @@
+"""`activetouch train | eval | plot` (activetouch/cli.py, cli_run.py): help, one-line errors
+naming the bad field before anything compiles, and a tiny train -> resume -> eval -> plot."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from activetouch import cli
+
+TINY_ARGS = ["--task", "height", "--method", "random", "--seed", "3", "--config", "batch=3",
+             "--config", "episode_steps=10", "--config", "eval_every=30", "--config", "eval_episodes=3",
+             "--config", "train_steps=4", "--config", "buffer_episodes=12", "--config", "nthread=1",
+             "--config", "model.latent_dim=8", "--config", "model.hidden_dim=16", "--config", "model.n_layers=2",
+             "--config", "train.batch_size=4", "--config", "train.seq_len=4", "--config", "train.refresh_chunk=12",
+             "--config", "plan.num_candidates=8", "--config", "plan.horizon=3", "--no-progress"]
+
+
+@pytest.mark.parametrize("command", [["train"], ["eval"], ["plot"], ["demo"], ["bench"]])
+def test_help_of_every_subcommand(command, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(command + ["--help"])
+    assert e.value.code == 0 and "usage: activetouch" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("args, field", [
+    (["--task", "cube"], "task"),
+    (["--steps", "-5"], "steps"),
+    (["--config", "plan.num_candidates=0"], "num_candidates"),
+    (["--config", "plan.horizon=0"], "horizon"),
+    (["--config", "batch"], "malformed"),
+    (["--config", "batch=two"], "batch"),
+    (["--config", "model.latent=4"], "model.latent"),
+    (["--method", "sac"], "method"),
+    (["--backend", "gpu"], "backend"),
+])
+def test_bad_config_fails_with_one_line_naming_the_field(args, field, tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["train", "--out", str(tmp_path / "run")] + args)
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1 and field in err and err.startswith("activetouch: error")
+    assert not (tmp_path / "run").exists()  # nothing was built
+
+
+def test_bad_config_in_a_fresh_process_exits_2_without_importing_the_filter(tmp_path):
+    code = ("import sys; from activetouch import cli\n"
+            "try:\n    cli.main(['train', '--out', sys.argv[1], '--config', 'plan.horizon=0'])\n"
+            "except SystemExit as e:\n    print('distrax' in sys.modules, 'mujoco.mjx' in sys.modules, e.code)\n")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "x")], capture_output=True, text=True)
+    assert out.stdout.split() == ["False", "False", "2"], out.stderr
+    assert "PlanConfig.horizon" in out.stderr
+
+
+def test_train_resume_eval_plot(tmp_path, capsys):
+    out = str(tmp_path / "run")
+    with pytest.raises(SystemExit) as e:
+        cli.main(["train", "--out", out, "--steps", "30"] + TINY_ARGS)
+    assert e.value.code == 0
+    with pytest.raises(SystemExit) as e:  # a second run into the same directory is refused
+        cli.main(["train", "--out", out, "--steps", "30"] + TINY_ARGS)
+    assert e.value.code == 2
+    with pytest.raises(SystemExit) as e:
+        cli.main(["train", "--out", out, "--resume", "--steps", "60", "--no-progress"])
+    assert e.value.code == 0
+    with open(os.path.join(out, "metrics.jsonl")) as f:
+        rows = [json.loads(line) for line in f]
+    assert [r["env_steps"] for r in rows] == [0, 30, 60]
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        cli.main(["eval", out])
+    report = capsys.readouterr().out
+    assert e.value.code == 0 and "after 60 env steps: MAE" in report and len(report.strip().splitlines()) == 5
+    with pytest.raises(SystemExit) as e:
+        cli.main(["plot", out, "--out", str(tmp_path / "fig.png"), "--no-render"])
+    assert e.value.code == 0
+    assert (tmp_path / "fig.png").exists() and (tmp_path / "fig_episode.png").exists()

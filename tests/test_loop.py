@@ -1,0 +1,163 @@
+"""The full loop (activetouch/loop.py): collection stores the beliefs the controller acted on,
+the NaN rule, the compiled MJX epoch, config overrides, and that a tiny run trains end to end."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from activetouch import filter as F
+from activetouch.config import ModelConfig, TrainConfig
+from activetouch.loop import (Collector, Episodes, LoopConfig, Run, apply_overrides, config_from_dict,
+                              config_to_dict, empty_buffer, evaluate_episodes, rest_observation, write_episodes)
+from activetouch.models import init_params
+from activetouch.mpc import PlanConfig
+
+# One tiny config shared by the tests of this file (and test_checkpoint / test_cli), so that the
+# jitted pieces compile once per process.
+TINY = LoopConfig(
+    task="height", method="mpc", backend="c", steps=60, seed=3, batch=3, episode_steps=10, eval_every=30,
+    eval_episodes=3, train_steps=4, buffer_episodes=12, nthread=1,
+    model=ModelConfig(latent_dim=8, hidden_dim=16, n_layers=2),
+    train=TrainConfig(batch_size=4, seq_len=4, refresh_chunk=12),
+    plan=PlanConfig(num_candidates=8, horizon=3),
+)
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    config = TINY.resolved()
+    params = init_params(jax.random.key(0), config.model)
+    return config, params, rest_observation(config)
+
+
+def test_collected_beliefs_are_the_filter_run_on_the_collected_data(tiny):
+    config, params, rest = tiny
+    collector = Collector(config, 3, rest)
+    ep = collector(params, jax.random.key(1))
+    collector.close()
+    T, n1 = config.horizon, config.model.state_dim
+    assert ep.obs.shape == (3, T, 13) and ep.actions.shape == (3, T, 3)
+    assert ep.mean.shape == (3, T + 1, n1) and ep.cov.shape == (3, T + 1, n1, n1)
+    assert ep.finite.all()
+    lo, hi = config.model.property_low, config.model.property_high
+    assert np.all((ep.prop >= lo) & (ep.prop <= hi)) and np.unique(ep.prop).size == 3  # a property per episode
+    # The planner's actions respect its box and limits.
+    assert np.all(np.abs(ep.actions) <= config.plan.action_limit_m + 1e-6)
+    for e in range(3):
+        want = F.filter_sequence(params, F.initial_belief(params), jnp.asarray(ep.actions[e]), jnp.asarray(ep.obs[e]))
+        np.testing.assert_allclose(ep.mean[e, 1:], want.mean, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(ep.mean[e, 0], F.initial_belief(params).mean)
+
+
+def _fake_episodes(config, B=4, nan_at=None):
+    T, n1 = config.horizon, config.model.state_dim
+    rng = np.random.default_rng(0)
+    mean = rng.uniform(0.2, 0.8, (B, T + 1, n1)).astype(np.float32)
+    cov = np.broadcast_to(np.eye(n1, dtype=np.float32) * 0.01, (B, T + 1, n1, n1)).copy()
+    obs = rng.normal(size=(B, T, 13)).astype(np.float32)
+    if nan_at is not None:
+        obs[nan_at, T // 2, 3] = np.nan
+    return Episodes(obs=obs, actions=np.zeros((B, T, 3), np.float32), mean=mean, cov=cov,
+                    prop=rng.uniform(0.01, 0.15, B).astype(np.float32), tip=np.zeros((B, T + 1, 3), np.float32),
+                    qpos=np.zeros((B, T + 1, 9), np.float32))
+
+
+def test_nan_episode_is_counted_excluded_from_training_and_never_averaged(tiny):
+    config, params, _ = tiny
+    ep = _fake_episodes(config, nan_at=1)
+    assert ep.finite.tolist() == [True, False, True, True]
+    buf, cursor, written = write_episodes(empty_buffer(config), ep, 0)
+    assert (cursor, written) == (3, 3)
+    np.testing.assert_array_equal(np.asarray(buf.property[:3]), ep.prop[[0, 2, 3]])
+    assert np.isfinite(np.asarray(buf.obs)).all()
+    # A NaN in the belief (not only the obs) also excludes the episode from the MAE.
+    ep.mean[2, -1, -1] = np.nan
+    ep.finite = ep.finite & np.isfinite(ep.mean).reshape(4, -1).all(1)
+    row, per_episode, _ = evaluate_episodes(params, ep)
+    assert row["eval_nan_episodes"] == 2
+    est = config.model.property_low + config.model.property_range * ep.mean[[0, 3], -1, -1]
+    np.testing.assert_allclose(row["mae"], np.abs(est - ep.prop[[0, 3]]).mean(), rtol=1e-5)
+    assert np.isfinite(row["mae"]) and np.isfinite(row["nll"]) and len(row["mae_curve"]) == config.horizon + 1
+    all_bad = dataclasses.replace(ep)
+    all_bad.finite = np.zeros(4, bool)
+    assert evaluate_episodes(params, all_bad)[0]["mae"] is None
+
+
+def test_buffer_is_fifo_with_the_configured_capacity(tiny):
+    config, _, _ = tiny
+    buf = empty_buffer(config)
+    for i in range(4):  # 4 x 4 episodes into 12 rows
+        ep = _fake_episodes(config)
+        ep.prop[:] = i
+        buf, cursor, _ = write_episodes(buf, ep, 4 * i)
+    assert cursor == 16
+    np.testing.assert_array_equal(np.asarray(buf.property), [3] * 4 + [1] * 4 + [2] * 4)
+
+
+def test_a_tiny_run_trains_evaluates_and_writes_metrics(tmp_path):
+    run = Run.create(dataclasses.replace(TINY, method="random"), str(tmp_path / "run"))
+    before = jax.tree.map(np.asarray, run.state.params.state)
+    rows = run.train(progress=False)
+    run.close()
+    assert [r["env_steps"] for r in rows] == [0, 30, 60]
+    for r in rows:
+        assert {"env_steps", "mae", "mae_std", "wall_s", "task", "method", "seed", "nll", "mae_curve"} <= set(r)
+        assert r["method"] == "random" and r["task"] == "height" and r["seed"] == 3
+        assert r["collect_nan_episodes_total"] == 0
+    assert rows[-1]["buffer_episodes"] == 6 and run.counters.iteration == 2
+    after = jax.tree.map(np.asarray, run.state.params.state)
+    changed = jax.tree.leaves(jax.tree.map(lambda a, b: not np.array_equal(a, b), before, after))
+    assert any(changed) and int(run.state.step) == 8
+
+
+def test_overrides_parse_types_and_name_the_bad_field():
+    c = apply_overrides(TINY, ["batch=5", "model.latent_dim=12", "plan.horizon=2", "train.loss.alpha=0.5",
+                               "workspace_low_m=0.3,-0.1,0.0", "workspace_high_m=(0.7,0.1,0.2)", "eval_at_start=false"])
+    assert (c.batch, c.model.latent_dim, c.plan.horizon, c.train.loss.alpha) == (5, 12, 2, 0.5)
+    assert c.workspace_low_m == (0.3, -0.1, 0.0) and c.eval_at_start is False
+    for bad, field in [("batch", "malformed"), ("=3", "malformed"), ("bogus=1", "bogus"), ("model.nope=1", "model.nope"),
+                       ("batch=x", "batch"), ("plan.horizon=0", "horizon"), ("plan.num_candidates=0", "num_candidates"),
+                       ("steps=-1", "steps"), ("task=cube", "task"), ("model=3", "model")]:
+        with pytest.raises(ValueError, match=field):
+            apply_overrides(TINY, [bad])
+    assert config_from_dict(LoopConfig, config_to_dict(c)) == c
+
+
+def test_mjx_epoch_is_one_compiled_scan(tiny):
+    """The MJX collector is a single jitted function whose time loop is one lax.scan of length T
+    (traced only here; the slow test below runs it)."""
+    from activetouch.loop import _compiled
+
+    config, params, rest = tiny
+    config = dataclasses.replace(config, backend="mjx")
+    _, _, mjx_fn, _ = _compiled(config, 2)
+    jaxpr = jax.make_jaxpr(mjx_fn)(params, jax.random.key(0), jax.random.key(1), jnp.asarray(rest))
+    eqns = jaxpr.jaxpr.eqns
+    assert len(eqns) == 1 and eqns[0].primitive.name in ("jit", "pjit")  # one compiled call
+    inner = eqns[0].params["jaxpr"].jaxpr.eqns
+    scans = [e for e in inner if e.primitive.name == "scan"]
+    assert len(scans) == 1 and scans[0].params["length"] == config.horizon
+
+
+@pytest.mark.slow
+def test_mjx_collection_matches_the_filter_and_c_backend_properties(tiny):
+    config, params, rest = tiny
+    ep = Collector(dataclasses.replace(config, backend="mjx"), 3, rest)(params, jax.random.key(1))
+    ep_c = Collector(config, 3, rest)(params, jax.random.key(1))
+    assert ep.finite.all()
+    np.testing.assert_allclose(ep.prop, ep_c.prop, rtol=1e-6)  # same key -> same properties
+    want = F.filter_sequence(params, F.initial_belief(params), jnp.asarray(ep.actions[0]), jnp.asarray(ep.obs[0]))
+    np.testing.assert_allclose(ep.mean[0, 1:], want.mean, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_demo_beats_the_random_policy_plus_estimator(tmp_path):
+    """`make demo` itself (minutes): the final MAE of the method is below random + estimator."""
+    from activetouch.demo import main
+
+    result = main(out_dir=str(tmp_path / "demo"))
+    assert result["final_mae"]["mpc"] < result["final_mae"]["random"]
+    assert (tmp_path / "demo" / "mae_vs_env_steps.png").exists() and (tmp_path / "demo" / "episode_belief.png").exists()
