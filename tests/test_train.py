@@ -57,15 +57,18 @@ def test_stored_beliefs_are_the_filter_replay_and_refresh_uses_new_params():
 
 def test_train_step_compiles_once_and_lowers_the_loss():
     _, dataset, state = _setup()
+    # a wrapper of its own: jit caches are shared by every jax.jit of the same function object,
+    # and other tests compile train.train_step for other shapes
+    step = jax.jit(lambda s, b, k: train.train_step(s, b, k))
     fixed = SAMPLE(dataset, jax.random.key(0), 4, 8)
     first = None
     for i in range(6):
         batch = fixed if i % 2 == 0 else SAMPLE(dataset, jax.random.key(i), 4, 8)
-        state, metrics = STEP(state, batch, jax.random.key(100))
+        state, metrics = step(state, batch, jax.random.key(100))
         if i == 0:
             first = float(metrics["loss"])
-    assert STEP._cache_size() == 1
-    _, metrics = STEP(state, fixed, jax.random.key(100))
+    assert step._cache_size() == 1
+    _, metrics = step(state, fixed, jax.random.key(100))
     assert float(metrics["loss"]) < first  # three steps on this very batch lowered its loss
     assert int(state.step) == 6 and int(state.skipped) == 0
 
