@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# GPU benchmarks in one call (device machine): bash experiments/gpu/bench_gpu.sh [env] [filter] [plan]
+# Writes JSON lines to $OUT/gpu_bench.jsonl (and prints them).
+set -u
+source experiments/gpu/setup.sh || exit 1
+out=${OUT:-/tmp}/gpu_bench.jsonl
+nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm --format=csv,noheader | tee "$out.gpu"
+python3 experiments/gpu/ceilings.py 2>&1 | grep -v warp | tee -a "$out"
+for what in "$@"; do
+  case $what in
+    env)
+      for b in 1024 4096 16384; do
+        timeout 150 python3 -m activetouch bench env --task height --backend mjx --batch $b --steps 50 --json 2>&1 | grep -v warp | tee -a "$out"
+      done ;;
+    env-mass)
+      timeout 300 python3 -m activetouch bench env --task mass --backend mjx --batch 4096 --steps 50 --json 2>&1 | grep -v warp | tee -a "$out" ;;
+    filter)
+      timeout 120 python3 -m activetouch bench filter --json 2>&1 | grep -v warp | tee -a "$out" ;;
+    plan)
+      timeout 200 python3 -m activetouch bench plan --candidates 1024 4096 8192 16384 --horizon 10 --json 2>&1 | grep -v warp | tee -a "$out" ;;
+  esac
+done
