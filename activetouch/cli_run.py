@@ -100,8 +100,6 @@ def _train(args) -> int:
 
 
 def _train_td3(args) -> int:
-    if not os.path.exists(os.path.join(os.path.dirname(__file__), "baselines", "td3.py")):
-        return _fail("td3 not available yet")
     from activetouch.baselines.td3 import TD3Config, check_run_args, run_td3
     from activetouch.loop_config import apply_overrides
 
