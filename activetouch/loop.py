@@ -55,7 +55,7 @@ from activetouch.loop_config import (  # noqa: F401  (re-exported)
     config_to_dict,
 )
 from activetouch.mpc import plan, sample_candidates
-from activetouch.train import TrainState, init_train_state, train_step
+from activetouch.train import TrainState, init_train_state, mean_over_applied_steps, train_step
 # Feature-map scales per observation block: 7 joint angles (rad), 3 forces (N), 3 torques (N m).
 OBS_SCALE = (0.1,) * 7 + (5.0,) * 3 + (0.5,) * 3
 
@@ -83,7 +83,7 @@ def make_controller(config: LoopConfig, task) -> Callable:
             return action, info.best_sequence
         return act
     if config.method == "random":
-        one_step = cfg.replace(horizon=1, num_candidates=1)
+        one_step = cfg.replace(horizon=1, num_candidates=1, cem_iterations=0)
         return lambda params, belief, key, tip, t, obs, previous: (
             sample_candidates(key, one_step, 3, tip)[0, 0], previous)
     if config.method == "hand":
@@ -452,7 +452,7 @@ class Run:
         info = {"collect_nan_episodes": nan_eps, "train_loss": None, "train_skipped": int(self.state.skipped)}
         if filled > 0:
             self.state, m = train_chunk(self.state, self.buffer, jnp.int32(filled), k_train, cfg.train_steps)
-            info["train_loss"] = float(np.mean(np.asarray(m["loss"])))
+            info["train_loss"] = mean_over_applied_steps(m)["loss"]
             info["train_skipped"] = int(self.state.skipped)
         if info["train_skipped"] > cfg.train.max_skipped:
             raise FloatingPointError(

@@ -99,6 +99,21 @@ train_epoch.__doc__ = """num_steps train steps on random batches of `dataset`, o
 Returns (state, metrics stacked over steps)."""
 
 
+def mean_over_applied_steps(metrics: dict) -> dict:
+    """Per-metric mean over the steps that were applied (metrics["skipped"] == 0), so a skipped
+    step's non-finite loss is never averaged in; None where every step was skipped. `skipped` itself
+    is the fraction of skipped steps. metrics: name -> f[S] (one entry per train step)."""
+    skipped = np.asarray(metrics["skipped"]) > 0
+    out = {}
+    for name, values in metrics.items():
+        values = np.asarray(values)
+        if name == "skipped":
+            out[name] = float(np.mean(skipped))
+        else:
+            out[name] = float(np.mean(values[~skipped])) if (~skipped).any() else None
+    return out
+
+
 def fit(
     state: TrainState,
     dataset: Dataset,
@@ -118,7 +133,7 @@ def fit(
         key, k = jax.random.split(key)
         state, metrics = train_epoch(state, dataset, k, cfg.steps_per_epoch)
         dataset = refresh_beliefs(state.params, dataset, min(cfg.refresh_chunk, dataset.n_episodes))
-        summary = {name: float(np.mean(v)) for name, v in metrics.items()}
+        summary = mean_over_applied_steps(metrics)
         summary["skipped_total"] = int(state.skipped)
         history.append(summary)
         if log is not None:

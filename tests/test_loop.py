@@ -161,3 +161,13 @@ def test_demo_beats_the_random_policy_plus_estimator(tmp_path):
     result = main(out_dir=str(tmp_path / "demo"))
     assert result["final_mae"]["mpc"] < result["final_mae"]["random"]
     assert (tmp_path / "demo" / "mae_vs_env_steps.png").exists() and (tmp_path / "demo" / "episode_belief.png").exists()
+
+
+def test_random_controller_accepts_a_cem_plan_config():
+    """The random baseline shares the run's PlanConfig; a CEM config must not break its one-step draw."""
+    from activetouch.loop import make_controller
+
+    config = dataclasses.replace(TINY, method="random", plan=PlanConfig(num_candidates=8, horizon=3, cem_iterations=2))
+    act = make_controller(config.resolved(), task=None)
+    action, _ = act(None, None, jax.random.key(0), jnp.array([0.5, 0.0, 0.1]), 0, None, None)
+    assert action.shape == (3,) and bool(jnp.all(jnp.abs(action) <= config.plan.action_limit_m + 1e-6))

@@ -179,3 +179,11 @@ def test_belief_stride_stores_every_kth_belief_and_samples_starts_on_the_grid():
         (start,) = [t for t in range(full.horizon - 8 + 1) if np.array_equal(obs[e, t : t + 8], batch.obs[b])]
         assert start % 4 == 0
         np.testing.assert_array_equal(batch.belief0.cov[b], full.beliefs.cov[e, start])
+
+
+def test_metric_means_leave_out_skipped_steps():
+    """A skipped step's non-finite loss is never averaged into the reported train metrics."""
+    metrics = {"loss": np.array([1.0, np.nan, 3.0]), "skipped": np.array([0, 1, 0])}
+    assert train.mean_over_applied_steps(metrics) == {"loss": 2.0, "skipped": 1 / 3}
+    all_skipped = {"loss": np.array([np.nan, np.inf]), "skipped": np.array([1, 1])}
+    assert train.mean_over_applied_steps(all_skipped)["loss"] is None
