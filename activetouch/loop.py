@@ -148,7 +148,11 @@ def _compiled_cached(config: LoopConfig, batch: int):
         task = task_cls(dataclasses.replace(task_cls.default_config(), **config.env_overrides()))
     act = jax.vmap(make_controller(config, task), in_axes=(None, 0, 0, 0, None, 0, 0))
     filt = jax.vmap(F.filter_step, in_axes=(None, 0, 0, 0))
-    filter_raw = lambda p, b, a, o, rest: filt(p, b, a, obs_features(o, rest))  # noqa: E731
+    def filter_raw(p, b, a, o, rest):
+        """(belief, obs features) after raw obs o: the features are what the filter saw."""
+        feats = obs_features(o, rest)
+        return filt(p, b, a, feats), feats
+
     mjx_fn = None
     if env is not None:
         mjx_fn = jax.jit(functools.partial(_collect_mjx, env, act, filt, batch, config.horizon, config.plan.horizon))
@@ -227,8 +231,9 @@ class Collector:
             a = np.asarray(a)
             # NaN actions would crash nothing in MuJoCo but poison the episode: keep them recorded.
             obs_raw = env.step(np.nan_to_num(a))
-            belief = self._filter_jit(params, belief, jnp.asarray(a), jnp.asarray(obs_raw, jnp.float32), self.rest)
-            obs.append(np.asarray(obs_features(obs_raw, self.rest)))
+            belief, feats = self._filter_jit(params, belief, jnp.asarray(a), jnp.asarray(obs_raw, jnp.float32),
+                                             self.rest)
+            obs.append(np.asarray(feats))
             actions.append(a)
             means.append(belief.mean)
             covs.append(belief.cov)
