@@ -2,12 +2,21 @@
 
 Each step holds two items:
   "state": a pytree {"train": TrainState (model weights + optax state + counters),
-                     "buffer": the replay Dataset, "key": the run's root key data u32[2]}
-  "meta":  JSON {"config": LoopConfig as a dict, "counters": ..., "rest_obs": ...}
+                     "episodes": the replay buffer's obs / actions / property,
+                     "beliefs": its stored beliefs, ONLY when they are not derivable,
+                     "key": the run's root key data u32[2]}
+  "meta":  JSON {"config": LoopConfig as a dict, "counters": ..., "rest_obs": ...,
+                 "beliefs_saved": bool}
+The stored beliefs are the bulk of a run (E (T+1) (n+1)^2 floats: 3.5 GB at latent 128 with 1024
+episodes of 50 steps). After an iteration that refreshed them they are a pure function of the
+saved weights and episodes (`data.refresh_beliefs` replays the filter from the prior), so they
+are not written and are recomputed on restore (bit-identical on the same kind of device); an
+empty buffer's are zeros. Only an iteration that skipped the refresh (refresh_every > 1) saves them.
+
 Restoring needs no pickles: the config is read first, a template of the right shapes is built
-from it (`init_params` + `init_train_state` + `empty_buffer`), and the arrays are restored into
-it with an explicit sharding (default: the first CPU device), so a checkpoint written on any
-device restores on a CPU-only machine.
+from it (`init_params` + `init_train_state` + the buffer's shapes), and the arrays are restored
+into it with an explicit sharding (default: the first CPU device), so a checkpoint written on
+any device restores on a CPU-only machine.
 """
 
 from __future__ import annotations
@@ -35,12 +44,16 @@ class RunCheckpointer:
             item_names=("state", "meta"),
         )
 
-    def save(self, step: int, config, train_state, buffer, meta: dict) -> None:
+    def save(self, step: int, config, train_state, buffer, meta: dict, beliefs_derivable: bool) -> None:
+        """beliefs_derivable: the buffer's beliefs equal `refresh_beliefs(train_state.params, buffer)`
+        (or are all zero for an empty buffer): they are then left out (module doc)."""
         from activetouch.loop import config_to_dict
 
         root_key = jax.random.key_data(jax.random.key(config.seed))
-        state = {"train": train_state, "buffer": buffer, "key": root_key}
-        meta = dict(meta, config=config_to_dict(config), step=int(step))
+        state = {"train": train_state, "episodes": _episodes_of(buffer), "key": root_key}
+        if not beliefs_derivable:
+            state["beliefs"] = buffer.beliefs
+        meta = dict(meta, config=config_to_dict(config), step=int(step), beliefs_saved=not beliefs_derivable)
         self.manager.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
                                                         meta=ocp.args.JsonSave(meta)))
 
@@ -54,10 +67,16 @@ class RunCheckpointer:
         step = self._step(step)
         return self.manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
 
-    def restore_state(self, step: int, template, sharding=None):
+    def restore_state(self, step: int, template, sharding=None, partial: bool = False):
+        """The arrays of `template`'s structure; `partial`: the checkpoint may hold more (left unread)."""
         sharding = cpu_sharding() if sharding is None else sharding
         abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding), template)
-        out = self.manager.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))
+        if partial:
+            restore = ocp.args.PyTreeRestore(item=abstract, partial_restore=True,
+                                             restore_args=ocp.checkpoint_utils.construct_restore_args(abstract))
+        else:
+            restore = ocp.args.StandardRestore(abstract)
+        out = self.manager.restore(step, args=ocp.args.Composite(state=restore))
         return out["state"]
 
     def _step(self, step):
@@ -76,10 +95,17 @@ class RunCheckpointer:
         self.manager.close()
 
 
-def restore_run(directory: str, step: int | None = None, sharding=None):
-    """(LoopConfig, TrainState, buffer Dataset, meta dict) of a checkpoint (newest by default),
-    arrays placed with `sharding` (default: CPU)."""
-    from activetouch.loop import LoopConfig, config_from_dict, empty_buffer
+def _episodes_of(buffer) -> dict:
+    return {"obs": buffer.obs, "actions": buffer.actions, "property": buffer.property}
+
+
+def restore_run(directory: str, step: int | None = None, sharding=None, with_buffer: bool = True):
+    """(LoopConfig, TrainState, buffer Dataset or None, meta dict) of a checkpoint (newest by
+    default), arrays placed with `sharding` (default: CPU). Beliefs that were not saved are
+    recomputed (module doc); `with_buffer=False` (evaluation only) restores no buffer at all."""
+    from activetouch.data import Dataset, replay_beliefs
+    from activetouch.filter import Belief
+    from activetouch.loop import LoopConfig, buffer_shapes, config_from_dict
     from activetouch.models import init_params
     from activetouch.train import init_train_state
 
@@ -88,11 +114,30 @@ def restore_run(directory: str, step: int | None = None, sharding=None):
         step = ckpt._step(step)
         meta = ckpt.restore_meta(step)
         config = config_from_dict(LoopConfig, meta["config"])
+        shapes = buffer_shapes(config)
         with jax.default_device(jax.devices("cpu")[0]):
             params = init_params(jax.random.key(0), config.model)
-            template = {"train": init_train_state(params, config.train), "buffer": empty_buffer(config),
+            template = {"train": init_train_state(params, config.train),
                         "key": jax.random.key_data(jax.random.key(0))}
-        state = ckpt.restore_state(step, template, sharding)
+        spec = lambda shape: jax.ShapeDtypeStruct(shape, jax.numpy.float32)  # noqa: E731
+        if with_buffer:
+            template["episodes"] = {k: spec(shapes[k]) for k in ("obs", "actions", "property")}
+            if meta.get("beliefs_saved", True):
+                template["beliefs"] = Belief(mean=spec(shapes["mean"]), cov=spec(shapes["cov"]))
+        state = ckpt.restore_state(step, template, sharding, partial=not with_buffer)
     finally:
         ckpt.close()
-    return config, state["train"], state["buffer"], meta
+    if not with_buffer:
+        return config, state["train"], None, meta
+    ep = state["episodes"]
+    if "beliefs" in state:
+        beliefs = state["beliefs"]
+    elif meta["counters"]["cursor"] == 0:  # nothing collected yet: the empty buffer's zeros
+        sharding = cpu_sharding() if sharding is None else sharding
+        zeros = lambda k: jax.device_put(jax.numpy.zeros(shapes[k], jax.numpy.float32), sharding)  # noqa: E731
+        beliefs = Belief(mean=zeros("mean"), cov=zeros("cov"))
+    else:  # the refresh that ended the saved iteration, replayed with the saved weights
+        chunk = min(config.train.refresh_chunk, config.buffer_episodes)
+        beliefs = replay_beliefs(state["train"].params, ep["obs"], ep["actions"], chunk)
+    buffer = Dataset(obs=ep["obs"], actions=ep["actions"], property=ep["property"], beliefs=beliefs)
+    return config, state["train"], buffer, meta

@@ -88,8 +88,15 @@ def _train(args) -> int:
         from activetouch.loop import Run
 
         run = Run.create(config, args.out)
+    def show(r):
+        from tqdm import tqdm
+
+        mae = "n/a" if r["mae"] is None else f"{r['mae']:.4f} +- {r['mae_std']:.4f}"
+        phases = " ".join(f"{k[:-2]} {r[k]:.1f} s" for k in ("collect_s", "train_s", "refresh_s", "eval_s") if k in r)
+        tqdm.write(f"env_steps {r['env_steps']:7d}  MAE {mae}  wall {r['wall_s']:.0f} s  ({phases})")
+
     try:
-        rows = run.train(progress=not args.no_progress)
+        rows = run.train(progress=not args.no_progress, on_row=show)
     finally:
         run.close()
     if rows:

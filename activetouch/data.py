@@ -111,11 +111,16 @@ def _replay(params, obs, actions, chunk: int, stride: int) -> Belief:
 _replay_jit = jax.jit(_replay, static_argnums=(3, 4))
 
 
-def refresh_beliefs(params, dataset: Dataset, chunk: int = 256) -> Dataset:
-    """Replay the filter with `params` over every episode (from the prior) and store the beliefs.
+def replay_beliefs(params, obs, actions, chunk: int = 256, belief_stride: int = 1) -> Belief:
+    """The filter with `params` replayed over episodes obs f32[E, T, D], actions f32[E, T, A]
+    from the prior: Belief(mean f32[E, S, n+1], cov f32[E, S, n+1, n+1]) with S = T // stride + 1.
     Jitted; `chunk` episodes are filtered at once (vmap) to bound memory."""
-    beliefs = _replay_jit(params, dataset.obs, dataset.actions, chunk, dataset.belief_stride)
-    return dataset.replace(beliefs=beliefs)
+    return _replay_jit(params, obs, actions, chunk, belief_stride)
+
+
+def refresh_beliefs(params, dataset: Dataset, chunk: int = 256) -> Dataset:
+    """Replay the filter with `params` over every episode (from the prior) and store the beliefs."""
+    return dataset.replace(beliefs=replay_beliefs(params, dataset.obs, dataset.actions, chunk, dataset.belief_stride))
 
 
 def make_dataset(params, obs, actions, property_physical, chunk: int = 256, belief_stride: int = 1) -> Dataset:

@@ -25,7 +25,8 @@ def evaluate_checkpoint(run_dir: str, step: int | None = None, backend: str | No
     from activetouch.loop import Counters, Run
 
     with jax.default_device(jax.devices("cpu")[0]):
-        config, state, buffer, meta = restore_run(f"{run_dir}/checkpoints", step=step, sharding=cpu_sharding())
+        config, state, buffer, meta = restore_run(f"{run_dir}/checkpoints", step=step, sharding=cpu_sharding(),
+                                                  with_buffer=False)
         changes = {}
         if backend is not None:
             changes["backend"] = backend

@@ -261,13 +261,19 @@ def rest_observation(config: LoopConfig) -> np.ndarray:
 # Replay buffer and training
 
 
-def empty_buffer(config: LoopConfig) -> Dataset:
-    """A Dataset of `buffer_episodes` zero rows (filled FIFO; `filled` rows are valid)."""
+def buffer_shapes(config: LoopConfig) -> dict[str, tuple[int, ...]]:
+    """Shapes of the replay buffer's arrays: obs, actions, property, belief mean and cov."""
     c, E, T = config.model, config.buffer_episodes, config.horizon
     n1 = c.state_dim
-    z = lambda *s: jnp.zeros(s, jnp.float32)  # noqa: E731
-    return Dataset(obs=z(E, T, c.obs_dim), actions=z(E, T, c.action_dim), property=z(E),
-                   beliefs=F.Belief(mean=z(E, T + 1, n1), cov=z(E, T + 1, n1, n1)))
+    return {"obs": (E, T, c.obs_dim), "actions": (E, T, c.action_dim), "property": (E,),
+            "mean": (E, T + 1, n1), "cov": (E, T + 1, n1, n1)}
+
+
+def empty_buffer(config: LoopConfig) -> Dataset:
+    """A Dataset of `buffer_episodes` zero rows (filled FIFO; `filled` rows are valid)."""
+    z = {k: jnp.zeros(shape, jnp.float32) for k, shape in buffer_shapes(config).items()}
+    return Dataset(obs=z["obs"], actions=z["actions"], property=z["property"],
+                   beliefs=F.Belief(mean=z["mean"], cov=z["cov"]))
 
 
 def write_episodes(buffer: Dataset, episodes: Episodes, cursor: int) -> tuple[Dataset, int, int]:
@@ -358,7 +364,8 @@ class Counters:
 
 
 class Run:
-    """A training run in `out_dir` (metrics.jsonl, checkpoints/, episodes/)."""
+    """A training run in `out_dir` (metrics.jsonl, checkpoints/, episodes/). `buffer` may be None
+    for a run that only evaluates (`activetouch.evaluate`)."""
 
     def __init__(self, config: LoopConfig, out_dir: str, state: TrainState, buffer: Dataset, counters: Counters,
                  rest_obs: np.ndarray):
@@ -446,10 +453,13 @@ class Run:
         return after // e > before // e or after >= self.config.steps
 
     def step(self) -> dict:
-        """One iteration: collect, train, refresh; returns a dict of what happened."""
+        """One iteration: collect, train, refresh; returns a dict of what happened (incl. the
+        wall seconds of each phase)."""
         c, cfg = self.counters, self.config
         k_collect, k_train = jax.random.split(self.iteration_key(c.iteration))
+        t0 = time.perf_counter()
         episodes = self.collector(self.state.params, k_collect)
+        t1 = time.perf_counter()
         nan_eps = int((~episodes.finite).sum())
         self.buffer, c.cursor, written = write_episodes(self.buffer, episodes, c.cursor)
         c.collect_nan_episodes += nan_eps
@@ -459,12 +469,16 @@ class Run:
             self.state, m = train_chunk(self.state, self.buffer, jnp.int32(filled), k_train, cfg.train_steps)
             info["train_loss"] = mean_over_applied_steps(m)["loss"]
             info["train_skipped"] = int(self.state.skipped)
+        t2 = time.perf_counter()
         if info["train_skipped"] > cfg.train.max_skipped:
             raise FloatingPointError(
                 f"{info['train_skipped']} train steps had a non-finite loss or gradient "
                 f"(TrainConfig.max_skipped={cfg.train.max_skipped}); see {self.metrics_path}")
         if (c.iteration + 1) % cfg.refresh_every == 0 and filled > 0:
-            self.buffer = _refresh(self.state.params, self.buffer, min(cfg.train.refresh_chunk, cfg.buffer_episodes))
+            self.buffer = jax.block_until_ready(
+                _refresh(self.state.params, self.buffer, min(cfg.train.refresh_chunk, cfg.buffer_episodes)))
+        info.update(collect_s=round(t1 - t0, 3), train_s=round(t2 - t1, 3),
+                    refresh_s=round(time.perf_counter() - t2, 3))
         c.iteration += 1
         c.env_steps += cfg.steps_per_iteration
         return info
@@ -484,8 +498,12 @@ class Run:
         return full
 
     def save(self):
-        self.ckpt.save(self.counters.iteration, self.config, self.state, self.buffer,
-                       {"counters": dataclasses.asdict(self.counters), "rest_obs": self.rest_obs.tolist()})
+        c = self.counters
+        # step() refreshes every `refresh_every` iterations; before any data the beliefs are zeros.
+        derivable = c.cursor == 0 or c.iteration % self.config.refresh_every == 0
+        self.ckpt.save(c.iteration, self.config, self.state, self.buffer,
+                       {"counters": dataclasses.asdict(c), "rest_obs": self.rest_obs.tolist()},
+                       beliefs_derivable=derivable)
 
     def train(self, progress: bool = True, on_row: Callable[[dict], None] | None = None,
               stop_after: int | None = None) -> list[dict]:
@@ -500,9 +518,11 @@ class Run:
         t0 = time.perf_counter()
         wall0 = c.wall_s
         if c.iteration == 0 and c.evaluations == 0 and cfg.eval_at_start:
+            t_eval = time.perf_counter()
             row, _ = self.evaluate()
             c.wall_s = wall0 + time.perf_counter() - t0
-            rows.append(self._write_row(row, {"collect_nan_episodes": 0, "train_loss": None, "train_skipped": 0}))
+            rows.append(self._write_row(row, {"collect_nan_episodes": 0, "train_loss": None, "train_skipped": 0,
+                                              "eval_s": round(time.perf_counter() - t_eval, 3)}))
             if on_row:
                 on_row(rows[-1])
             self.save()
@@ -511,9 +531,10 @@ class Run:
             before = c.env_steps
             info = self.step()
             if self._due_for_eval(before, c.env_steps):
+                t_eval = time.perf_counter()
                 row, _ = self.evaluate()
                 c.wall_s = wall0 + time.perf_counter() - t0
-                rows.append(self._write_row(row, info))
+                rows.append(self._write_row(row, dict(info, eval_s=round(time.perf_counter() - t_eval, 3))))
                 bar.set_postfix(mae=f"{row['mae']:.4g}" if row["mae"] is not None else "nan")
                 if on_row:
                     on_row(rows[-1])

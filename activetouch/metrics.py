@@ -11,7 +11,8 @@ Other keys written by activetouch.loop: iteration, evaluation (0-based index), m
 (MAE at every step of the episode, f[T+1]), nll (mean -log N(truth | final mean, sigma),
 physical units), eval_nan_episodes, collect_nan_episodes (this iteration),
 collect_nan_episodes_total, train_loss (mean over the iteration's steps), train_skipped (total
-non-finite train steps skipped), buffer_episodes, backend.
+non-finite train steps skipped), buffer_episodes, backend, and the wall seconds of the
+iteration's phases: collect_s, train_s, refresh_s, eval_s (this evaluation).
 NaN rule: episodes with a NaN/inf anywhere are counted in *_nan_episodes and excluded from
 mae/mae_std/mae_curve/nll and from training.
 """
@@ -23,7 +24,7 @@ import math
 REQUIRED = {"env_steps": int, "mae": (float, type(None)), "mae_std": (float, type(None)), "wall_s": (float, int),
             "task": str, "method": str, "seed": int}
 # Compared between an interrupted-and-resumed run and an uninterrupted one (all but timing).
-NONDETERMINISTIC = ("wall_s",)
+NONDETERMINISTIC = ("wall_s", "collect_s", "train_s", "refresh_s", "eval_s")
 
 
 def validate_row(row: dict) -> dict:

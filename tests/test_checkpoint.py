@@ -7,6 +7,7 @@ import json
 
 import jax
 import numpy as np
+import orbax.checkpoint as ocp
 
 from activetouch.checkpoint import cpu_sharding, restore_run
 from activetouch.evaluate import evaluate_checkpoint, format_report
@@ -52,14 +53,40 @@ def test_cpu_checkpoint_restores_with_an_explicit_cpu_sharding_and_evaluates(tmp
     run = Run.create(dataclasses.replace(CONFIG, steps=30), str(tmp_path / "run"))
     rows = run.train(progress=False)
     saved = jax.tree.map(np.asarray, run.state)
+    saved_buffer = jax.tree.map(np.asarray, run.buffer)
     run.close()
     config, state, buffer, meta = restore_run(str(tmp_path / "run" / "checkpoints"), sharding=cpu_sharding())
     assert config == run.config and meta["counters"]["env_steps"] == 30
     for leaf in jax.tree.leaves(state) + jax.tree.leaves(buffer):
         assert leaf.sharding.device_set == {jax.devices("cpu")[0]}
     jax.tree.map(np.testing.assert_array_equal, saved, jax.tree.map(np.asarray, state))
+    # The refreshed beliefs were not written; the restore recomputes them bit for bit.
+    assert meta["beliefs_saved"] is False
+    jax.tree.map(np.testing.assert_array_equal, saved_buffer, jax.tree.map(np.asarray, buffer))
     row, per_episode = evaluate_checkpoint(str(tmp_path / "run"))
     # The same evaluation episodes as the run's own evaluation at that env step.
     assert row["mae"] == rows[-1]["mae"] and row["env_steps"] == 30
     report = format_report(row, per_episode)
     assert len(report.splitlines()) == 1 + CONFIG.eval_episodes + 1 and "MAE" in report
+
+
+def test_beliefs_are_saved_only_when_not_derivable_from_the_weights(tmp_path):
+    """refresh_every=2: after iteration 1 the buffer holds beliefs of the collecting filter (no
+    refresh yet), so they are saved and restored as they were; after iteration 2 (refreshed) they
+    are left out of the checkpoint and recomputed on restore."""
+    config = dataclasses.replace(CONFIG, steps=60, refresh_every=2, checkpoint_keep=3)
+    run = Run.create(config, str(tmp_path / "run"))
+    run.train(progress=False, stop_after=1)
+    after_one = jax.tree.map(np.asarray, run.buffer)
+    run.train(progress=False)
+    after_two = jax.tree.map(np.asarray, run.buffer)
+    run.close()
+    ckpts = tmp_path / "run" / "checkpoints"
+    _, _, buffer1, meta1 = restore_run(str(ckpts), step=1)
+    _, _, buffer2, meta2 = restore_run(str(ckpts), step=2)
+    assert meta1["beliefs_saved"] is True and meta2["beliefs_saved"] is False
+    jax.tree.map(np.testing.assert_array_equal, after_one, jax.tree.map(np.asarray, buffer1))
+    jax.tree.map(np.testing.assert_array_equal, after_two, jax.tree.map(np.asarray, buffer2))
+    reader = ocp.StandardCheckpointer()
+    on_disk = {step: set(reader.metadata(str(ckpts / str(step) / "state")).item_metadata) for step in (1, 2)}
+    assert on_disk == {1: {"train", "episodes", "beliefs", "key"}, 2: {"train", "episodes", "key"}}
