@@ -32,6 +32,11 @@ the arithmetic, which is what makes the planner fast:
    the stored kernels, a contiguous pass, instead of row scalings of transposed kernels).
 4. Under jit, Jacobians that a call does not use (the world simulation calls the same
    linearisations) are removed by dead-code elimination.
+5. The D x D innovation solve (Cholesky of S, then L^-1 applied to U^T, u and the innovation) is
+   selectable, `small_solve=`: "lapack" (jnp.linalg.cholesky + solve_triangular; batched over
+   candidates these become batched cuSOLVER/cuBLAS small-matrix calls on a GPU) or "unrolled"
+   (`cholesky_unrolled` / `solve_lower_unrolled`: static loops over the D columns in plain
+   elementwise jnp, which XLA fuses across the vmapped candidates). Same arithmetic up to rounding.
 
 The result equals `activetouch.filter.predict`/`update` applied step by step (tested to 1e-4;
 measured 1e-7 at the paper's sizes). Differences in numerics: the n x n block is not
@@ -45,7 +50,10 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.linalg import solve_triangular
+
+SMALL_SOLVES = ("lapack", "unrolled")
 
 
 class RolloutNoise(NamedTuple):
@@ -74,6 +82,43 @@ def sample_states(belief, xi: jax.Array) -> jax.Array:
 
 def _sym(a: jax.Array) -> jax.Array:
     return 0.5 * (a + a.T)
+
+
+def cholesky_unrolled(s: jax.Array) -> jax.Array:
+    """Lower Cholesky factor L f32[D, D] of an SPD s f32[D, D] (reads its lower triangle), by a
+    static loop over the D columns (left-looking): only elementwise ops, slices and one stack, so
+    that under `jax.vmap` XLA fuses it; no lax.linalg call. NaN where s is not positive definite."""
+    d = s.shape[-1]
+    cols = []
+    for j in range(d):
+        v = s[:, j]
+        for col in cols:  # v -= L[:, k] L[j, k], k < j
+            v = v - col * col[j]
+        below = np.arange(d) >= j  # static: rows above the diagonal are exactly zero
+        cols.append(jnp.where(below, v / jnp.sqrt(v[j]), 0.0))
+    return jnp.stack(cols, axis=1)
+
+
+def solve_lower_unrolled(chol: jax.Array, b: jax.Array) -> jax.Array:
+    """L^-1 b by forward substitution unrolled over the D rows: chol f32[D, D] lower triangular
+    (only that triangle is read), b f32[D] or f32[D, k]; returns b's shape. Elementwise ops only."""
+    rows = []
+    for i in range(chol.shape[-1]):
+        r = b[i]
+        for j, x in enumerate(rows):  # r -= L[i, j] x_j, j < i
+            r = r - chol[i, j] * x
+        rows.append(r / chol[i, i])
+    return jnp.stack(rows)
+
+
+def _small_solvers(small_solve: str):
+    """(cholesky, solve_lower) for `small_solve` in SMALL_SOLVES: f32[D, D] -> L, and
+    (L, b f32[D] or f32[D, k]) -> L^-1 b."""
+    if small_solve == "lapack":
+        return jnp.linalg.cholesky, lambda chol, b: solve_triangular(chol, b, lower=True)
+    if small_solve == "unrolled":
+        return cholesky_unrolled, solve_lower_unrolled
+    raise ValueError(f"small_solve must be one of {SMALL_SOLVES}, got {small_solve!r}")
 
 
 class _Carry(NamedTuple):
@@ -106,7 +151,8 @@ def _linearise_dynamics_t(params, s, m, a):
     return s_next, f_s.T, f_m, q_std
 
 
-def _full_step(params, eps, jitter, carry: _Carry, inputs):
+def _full_step(params, eps, jitter, carry: _Carry, inputs, small_solve: str = "unrolled"):
+    cholesky, solve_lower = _small_solvers(small_solve)
     a, w, v = inputs
     x_s, x_m, obs = _world_step(params, eps, carry.x_s, carry.x_m, a, w, v)
 
@@ -122,10 +168,10 @@ def _full_step(params, eps, jitter, carry: _Carry, inputs):
     u_mat = p_ss @ h_s.T  # [n, D]
     u_vec = h_s @ c  # [D]
     s_mat = h_s @ u_mat + jnp.diag(r_std * r_std + jitter)
-    chol = jnp.linalg.cholesky(_sym(s_mat))
-    w_mat = solve_triangular(chol, u_mat.T, lower=True)  # [D, n]
-    w_vec = solve_triangular(chol, u_vec, lower=True)  # [D]
-    e = solve_triangular(chol, obs - o_bar, lower=True)  # [D]
+    chol = cholesky(_sym(s_mat))
+    w_mat = solve_lower(chol, u_mat.T)  # [D, n]
+    w_vec = solve_lower(chol, u_vec)  # [D]
+    e = solve_lower(chol, obs - o_bar)  # [D]
     new = _Carry(
         mu_s=s_bar + e @ w_mat,
         mu_m=carry.mu_m + w_vec @ e,
@@ -164,10 +210,12 @@ def _apply_cov(p_explicit: jax.Array, levels: tuple, v: jax.Array) -> jax.Array:
     return out
 
 
-def _implicit_tail(params, eps, jitter, carry: _Carry, actions, noise: RolloutNoise) -> jax.Array:
+def _implicit_tail(params, eps, jitter, carry: _Carry, actions, noise: RolloutNoise,
+                   small_solve: str = "unrolled") -> jax.Array:
     """The last r = len(actions) steps without ever forming a predicted covariance: each step
     needs only P'_ss H^T (n x D), obtained by applying the stored steps to H^T (`_apply_cov`).
     Step j of the tail costs (4 j + 2) n^2 D covariance flops instead of 4 n^3."""
+    cholesky, solve_lower = _small_solvers(small_solve)
     r = actions.shape[0]
     levels: tuple = ()
     mu_s, mu_m, p_sm, p_mm = carry.mu_s, carry.mu_m, carry.p_sm, carry.p_mm
@@ -186,13 +234,13 @@ def _implicit_tail(params, eps, jitter, carry: _Carry, actions, noise: RolloutNo
         u_mat = _apply_cov(carry.p_ss, levels + (pending,), h_s.T)  # P'_ss H^T, [n, D]
         u_vec = h_s @ c
         s_mat = h_s @ u_mat + jnp.diag(r_std * r_std + jitter)
-        chol = jnp.linalg.cholesky(_sym(s_mat))
-        w_vec = solve_triangular(chol, u_vec, lower=True)
+        chol = cholesky(_sym(s_mat))
+        w_vec = solve_lower(chol, u_vec)
         p_mm = p_mm + eps * eps - w_vec @ w_vec
         log_sigma.append(0.5 * jnp.log(p_mm))
         if not last:
-            w_mat = solve_triangular(chol, u_mat.T, lower=True)  # [D, n]
-            e = solve_triangular(chol, obs - o_bar, lower=True)
+            w_mat = solve_lower(chol, u_mat.T)  # [D, n]
+            e = solve_lower(chol, obs - o_bar)
             mu_s = s_bar + e @ w_mat
             mu_m = mu_m + w_vec @ e
             p_sm = c - w_vec @ w_mat
@@ -208,14 +256,17 @@ def belief_log_sigmas(
     noise: RolloutNoise,
     unroll: int | bool = 1,
     implicit_steps: int = 1,
+    small_solve: str = "unrolled",
 ) -> jax.Array:
     """log sigma^m_t (normalised units) for t = 1..H of the simulated belief: f32[H].
 
     belief: the current Belief (mean f32[n+1], cov f32[n+1, n+1]); x0: f32[n+1] the sampled true
     state [s; m]; actions: f32[H, A]; noise: RolloutNoise with leading axis H; unroll: passed
     to `lax.scan` over the explicit steps; implicit_steps: how many final steps (1..H) use the
-    implicit covariance (`_implicit_tail`; fewer flops, narrower matrix products).
+    implicit covariance (`_implicit_tail`; fewer flops, narrower matrix products); small_solve:
+    how the D x D innovation covariance is factored and solved, one of SMALL_SOLVES (module doc 5).
     """
+    _small_solvers(small_solve)  # validates before tracing anything
     c = params.config
     n = c.latent_dim
     eps = c.property_eps
@@ -235,13 +286,13 @@ def belief_log_sigmas(
     head = horizon - r
     outputs = []
     if head > 0:
-        step = lambda cr, inp: _full_step(params, eps, jitter, cr, inp)  # noqa: E731
+        step = lambda cr, inp: _full_step(params, eps, jitter, cr, inp, small_solve)  # noqa: E731
         carry, log_sigma_head = jax.lax.scan(
             step, carry, (actions[:head], noise.process[:head], noise.obs[:head]), unroll=unroll
         )
         outputs.append(log_sigma_head)
     tail_noise = RolloutNoise(process=noise.process[head:], obs=noise.obs[head:])
-    outputs.append(_implicit_tail(params, eps, jitter, carry, actions[head:], tail_noise))
+    outputs.append(_implicit_tail(params, eps, jitter, carry, actions[head:], tail_noise, small_solve))
     return jnp.concatenate(outputs)
 
 

@@ -391,8 +391,12 @@ class Run:
 
     @staticmethod
     def resume(out_dir: str, sharding=None) -> "Run":
-        from activetouch.checkpoint import RunCheckpointer, restore_run
+        """Continues the run in out_dir; arrays go to `sharding` (default: the default device, e.g.
+        the GPU that trains on; restoring to the CPU would silently train on the CPU)."""
+        from activetouch.checkpoint import restore_run
 
+        if sharding is None:
+            sharding = jnp.zeros(()).sharding  # where this process puts new arrays
         config, state, buffer, meta = restore_run(os.path.join(out_dir, "checkpoints"), sharding=sharding)
         run = Run(config, out_dir, state, buffer, Counters(**meta["counters"]), np.asarray(meta["rest_obs"]))
         run._truncate_metrics()
@@ -437,6 +441,10 @@ class Run:
 
     def evaluate(self, save_episodes: bool = True) -> dict:
         """The evaluation protocol at the current counters; returns the metrics row."""
+        with jax.default_matmul_precision(self.config.matmul_precision):
+            return self._evaluate(save_episodes)
+
+    def _evaluate(self, save_episodes: bool):
         c = self.counters
         episodes = self.eval_collector(self.state.params, self.eval_key(c.env_steps))
         row, per_episode, (mean, std) = evaluate_episodes(self.state.params, episodes)
@@ -455,6 +463,10 @@ class Run:
     def step(self) -> dict:
         """One iteration: collect, train, refresh; returns a dict of what happened (incl. the
         wall seconds of each phase)."""
+        with jax.default_matmul_precision(self.config.matmul_precision):
+            return self._step()
+
+    def _step(self) -> dict:
         c, cfg = self.counters, self.config
         k_collect, k_train = jax.random.split(self.iteration_key(c.iteration))
         t0 = time.perf_counter()

@@ -14,6 +14,7 @@ from activetouch.mpc import PlanConfig
 
 METHODS = ("mpc", "hand", "random", "td3")
 BACKENDS = ("c", "mjx")
+MATMUL_PRECISIONS = ("default", "high", "highest")
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,10 @@ class LoopConfig:
     workspace_high_m: tuple[float, float, float] | None = None
     checkpoint_keep: int = 2
     warm_start: bool = False  # mpc: seed one candidate with the previous plan, shifted (beyond the paper)
+    # jax.default_matmul_precision for everything the run compiles. "highest" = true float32
+    # products: on a GPU "default" means TF32 (10-bit mantissa), with which the paper-size EKF's
+    # training produced non-finite losses (38 of its first 200 steps on an H100); CPUs are float32 either way.
+    matmul_precision: str = "highest"
     model: ModelConfig = ModelConfig()
     train: TrainConfig = TrainConfig()
     plan: PlanConfig = PlanConfig()
@@ -62,6 +67,9 @@ class LoopConfig:
             low = 0 if name in ("steps", "seed") else 1
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
                 raise ValueError(f"LoopConfig.{name} must be an int >= {low}, got {value!r}")
+        if self.matmul_precision not in MATMUL_PRECISIONS:
+            raise ValueError(f"LoopConfig.matmul_precision: unknown {self.matmul_precision!r}; "
+                             f"valid: {', '.join(MATMUL_PRECISIONS)}")
         if self.episode_steps is not None and not (isinstance(self.episode_steps, int) and self.episode_steps >= 2):
             raise ValueError(f"LoopConfig.episode_steps must be None or an int >= 2, got {self.episode_steps!r}")
         if (self.workspace_low_m is None) != (self.workspace_high_m is None):

@@ -20,8 +20,9 @@ is the cheapest of all K.
 
 Speed: the rollout never builds a Jacobian by autodiff over the latent (analytic GRU Jacobian,
 D = 13 reverse passes for the observation model), keeps the augmented covariance in blocks, and
-skips the predicted covariance of the last `implicit_steps` steps; see `belief_rollout` and
-`python -m activetouch bench plan`.
+skips the predicted covariance of the last `implicit_steps` steps; `small_solve` picks how the
+13 x 13 innovation covariance is factored (LAPACK-style calls or an unrolled, fusible loop); see
+`belief_rollout` and `python -m activetouch bench plan`.
 
 Batching over environments is the caller's `jax.vmap` over (belief, key[, tip_position]); see
 `plan_batch`. `plan_jit` is `plan` jitted with the config static: it compiles once per config.
@@ -40,6 +41,7 @@ import jax
 import jax.numpy as jnp
 
 from activetouch.belief_rollout import (
+    SMALL_SOLVES,
     RolloutNoise,
     belief_log_sigmas,
     belief_log_sigmas_reference,
@@ -64,6 +66,8 @@ class PlanConfig:
     rollout: str = "fused"  # "fused" (belief_rollout) or "reference" (filter.predict/update)
     implicit_steps: int = 3  # final steps whose covariance stays implicit (belief_rollout doc)
     scan_unroll: int = 1  # lax.scan unroll of the explicit steps
+    small_solve: str = "unrolled"  # D x D innovation solve, "unrolled" or "lapack" (belief_rollout doc 5;
+    # unrolled measured 1.6x faster per plan on a 2-core CPU at K = 256, 3 % on an H100 at K = 4096)
 
     def __post_init__(self):
         for name in ("num_candidates", "horizon", "implicit_steps", "scan_unroll"):
@@ -95,6 +99,8 @@ class PlanConfig:
             raise ValueError(f"PlanConfig.cem_elite_fraction must be in (0, 1], got {self.cem_elite_fraction!r}")
         if self.rollout not in ("fused", "reference"):
             raise ValueError(f"PlanConfig.rollout must be 'fused' or 'reference', got {self.rollout!r}")
+        if self.small_solve not in SMALL_SOLVES:
+            raise ValueError(f"PlanConfig.small_solve must be one of {SMALL_SOLVES}, got {self.small_solve!r}")
 
     @property
     def round_sizes(self) -> tuple[int, ...]:
@@ -180,7 +186,8 @@ def _evaluate(params, belief, candidates, worlds, world_offset: int, config: Pla
     """Costs f32[N] and log sigmas f32[N, H] of candidates f32[N, H, A]."""
     if config.rollout == "fused":
         rollout = functools.partial(
-            belief_log_sigmas, implicit_steps=config.implicit_steps, unroll=config.scan_unroll
+            belief_log_sigmas, implicit_steps=config.implicit_steps, unroll=config.scan_unroll,
+            small_solve=config.small_solve,
         )
     else:
         rollout = belief_log_sigmas_reference

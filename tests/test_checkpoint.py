@@ -90,3 +90,34 @@ def test_beliefs_are_saved_only_when_not_derivable_from_the_weights(tmp_path):
     reader = ocp.StandardCheckpointer()
     on_disk = {step: set(reader.metadata(str(ckpts / str(step) / "state")).item_metadata) for step in (1, 2)}
     assert on_disk == {1: {"train", "episodes", "beliefs", "key"}, 2: {"train", "episodes", "key"}}
+
+
+_RESUME_ON_SECOND_DEVICE = """
+import sys, jax
+from activetouch.loop import Run
+jax.config.update("jax_default_device", jax.devices()[1])
+run = Run.resume(sys.argv[1])
+devices = {d for leaf in jax.tree.leaves((run.state, run.buffer)) for d in leaf.sharding.device_set}
+run.train(progress=False, stop_after=1)
+trained = {d for leaf in jax.tree.leaves(run.state.params.state) for d in leaf.sharding.device_set}
+run.close()
+print("DEVICES", sorted(d.id for d in devices), sorted(d.id for d in trained))
+"""
+
+
+def test_resume_places_the_run_on_the_default_device_not_the_first_cpu(tmp_path):
+    """A resumed run must train where the process computes (e.g. the GPU), not on the CPU the
+    evaluation restores to: with 2 host devices and the default device set to the second, every
+    restored and trained array lives there."""
+    import os
+    import subprocess
+    import sys
+
+    run = Run.create(CONFIG, str(tmp_path / "run"))
+    run.train(progress=False, stop_after=1)
+    run.close()
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", _RESUME_ON_SECOND_DEVICE, str(tmp_path / "run")], env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "DEVICES [1] [1]" in proc.stdout, proc.stdout[-500:]

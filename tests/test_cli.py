@@ -35,6 +35,8 @@ def test_help_of_every_subcommand(command, capsys):
     (["--config", "model.latent=4"], "model.latent"),
     (["--method", "sac"], "method"),
     (["--backend", "gpu"], "backend"),
+    (["--config", "matmul_precision=tf32"], "matmul_precision"),
+    (["--config", "plan.small_solve=qr"], "small_solve"),
 ])
 def test_bad_config_fails_with_one_line_naming_the_field(args, field, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:

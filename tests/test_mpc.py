@@ -5,13 +5,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jax.scipy.linalg import solve_triangular
 
 from activetouch import filter as ekf
 from activetouch import models
 from activetouch.belief_rollout import (
     belief_log_sigmas,
     belief_log_sigmas_reference,
+    cholesky_unrolled,
     sample_rollout_noise,
+    solve_lower_unrolled,
 )
 from activetouch.config import ModelConfig
 from activetouch.contact_zone import ContactZoneModel, run_episode
@@ -137,7 +140,7 @@ def test_candidates_respect_action_limit_and_workspace():
 @pytest.mark.parametrize(
     "field,value",
     [("num_candidates", 0), ("horizon", 0), ("action_std_m", -0.1), ("action_limit_m", -1.0),
-     ("cem_elite_fraction", 0.0), ("rollout", "jacfwd")],
+     ("cem_elite_fraction", 0.0), ("rollout", "jacfwd"), ("small_solve", "cusolver")],
 )
 def test_bad_config_raises_before_compiling(field, value):
     with pytest.raises(ValueError, match=field):
@@ -223,3 +226,110 @@ def test_mpc_drives_into_contact_zone_and_shrinks_sigma_faster_than_random():
     assert episode_log_sigma["mpc"] < episode_log_sigma["random"] - 0.3, episode_log_sigma
     # and the estimate it converges to is right
     assert np.mean(np.abs(results["mpc"][2][:, -1] - np.asarray(m_true))) < 0.1
+
+
+# ------------------------------------------------------------------------------------------------
+# The unrolled (LAPACK-free) innovation solve
+
+
+def _spd(seed, d, cond):
+    """SPD f32[d, d] with eigenvalues log-spaced from 1 down to 1/cond, random eigenvectors."""
+    rng = np.random.default_rng(seed)
+    q, _ = np.linalg.qr(rng.standard_normal((d, d)))
+    return ((q * np.logspace(0, -np.log10(cond), d)) @ q.T).astype(np.float32)
+
+
+def _primitives(fn, *args, among=("cholesky", "triangular_solve", "dot_general")) -> set:
+    """Which of the primitive names `among` occur in fn's printed jaxpr (nested jaxprs of scan
+    and jit included)."""
+    text = str(jax.make_jaxpr(fn)(*args))
+    return {name for name in among if f" {name}[" in text or f" {name} " in text}
+
+
+@pytest.mark.parametrize("cond", [10.0, 1e6])
+def test_unrolled_cholesky_and_solve_equal_lapack(cond):
+    d = 13
+    s = _spd(0, d, cond)
+    s64 = s.astype(np.float64)
+    l64 = np.linalg.cholesky(s64)
+    chol = np.asarray(cholesky_unrolled(jnp.asarray(s)))
+    lapack = np.asarray(jnp.linalg.cholesky(jnp.asarray(s)))
+    assert np.array_equal(np.triu(chol, 1), np.zeros((d, d)))
+    np.testing.assert_allclose(chol, lapack, rtol=1e-4, atol=5e-5 if cond > 1e3 else 1e-6)
+    np.testing.assert_allclose(chol @ chol.T, s64, rtol=0, atol=1e-6)  # backward error ~ eps
+    # about as accurate as LAPACK against float64 (median over 16 matrices; measured ratio of
+    # medians 1.8 at cond 10 and 0.6 at cond 1e6)
+    many = np.stack([_spd(seed, d, cond) for seed in range(16)])
+    exact = np.linalg.cholesky(many.astype(np.float64))
+    err = {name: np.median(np.abs(np.asarray(jax.vmap(fn)(jnp.asarray(many))) - exact).max(axis=(1, 2)))
+           for name, fn in (("unrolled", cholesky_unrolled), ("lapack", jnp.linalg.cholesky))}
+    assert err["unrolled"] <= 3 * err["lapack"], err
+    # only the lower triangle is read
+    garbage = s + np.triu(np.full((d, d), 7.0, np.float32), 1)
+    np.testing.assert_array_equal(cholesky_unrolled(jnp.asarray(garbage)), chol)
+
+    rng = np.random.default_rng(1)
+    b = rng.standard_normal((d, 32)).astype(np.float32)
+    lower = jnp.asarray(lapack)
+    for rhs in (b, b[:, 0]):  # a matrix and a vector right-hand side
+        x = np.asarray(solve_lower_unrolled(lower, jnp.asarray(rhs)))
+        ref = np.asarray(solve_triangular(lower, rhs, lower=True))
+        assert x.shape == rhs.shape
+        np.testing.assert_allclose(x, ref, rtol=1e-4, atol=1e-5 * np.abs(ref).max())
+        np.testing.assert_allclose(lapack.astype(np.float64) @ x, rhs, rtol=0, atol=1e-4)
+
+
+def test_unrolled_cholesky_is_nan_where_not_positive_definite_like_lapack():
+    s = jnp.diag(jnp.array([1.0, -1.0, 2.0]))
+    assert bool(jnp.any(jnp.isnan(cholesky_unrolled(s))))
+    assert bool(jnp.any(jnp.isnan(jnp.linalg.cholesky(s))))
+
+
+def test_unrolled_solve_uses_no_linalg_primitive_under_vmap():
+    s = jnp.asarray(np.stack([_spd(i, 13, 100.0) for i in range(4)]))
+    b = jnp.ones((4, 13, 5))
+    unrolled = _primitives(jax.vmap(lambda s, b: solve_lower_unrolled(cholesky_unrolled(s), b)), s, b)
+    lapack = _primitives(jax.vmap(lambda s, b: solve_triangular(jnp.linalg.cholesky(s), b, lower=True)), s, b)
+    assert {"cholesky", "triangular_solve"} <= lapack  # the check can see them
+    assert not unrolled & {"cholesky", "triangular_solve", "dot_general"}
+    l = jax.vmap(cholesky_unrolled)(s)
+    np.testing.assert_allclose(l, jnp.linalg.cholesky(s), rtol=1e-4, atol=1e-6)
+
+
+OBS13 = SMALL.replace(obs_dim=13)  # the paper's D
+
+
+@pytest.mark.parametrize("implicit_steps", [1, 3])
+def test_belief_log_sigmas_unrolled_equals_lapack_and_reference(implicit_steps):
+    """Explicit head steps and implicit tail (depth up to 3) with D = 13 observations."""
+    params = models.init_params(jax.random.key(20), OBS13)
+    n1, horizon = OBS13.state_dim, 4
+    belief = _random_belief(jax.random.key(21), n1)
+    x0 = belief.mean + 0.1 * jax.random.normal(jax.random.key(22), (n1,))
+    actions = 0.05 * jax.random.normal(jax.random.key(23), (horizon, 3))
+    noise = sample_rollout_noise(jax.random.key(24), horizon, n1, OBS13.obs_dim, jnp.float32)
+    fused = jax.jit(belief_log_sigmas, static_argnames=("implicit_steps", "small_solve"))
+    got = {name: fused(params, belief, x0, actions, noise, implicit_steps=implicit_steps, small_solve=name)
+           for name in ("lapack", "unrolled")}
+    ref = jax.jit(belief_log_sigmas_reference)(params, belief, x0, actions, noise)
+    assert np.ptp(np.asarray(ref)) > 1e-3  # not comparing constants
+    np.testing.assert_allclose(got["unrolled"], got["lapack"], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(got["unrolled"], ref, rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="small_solve"):
+        belief_log_sigmas(params, belief, x0, actions, noise, small_solve="qr")
+
+
+def test_plan_config_small_solve_reaches_the_rollout(small_params):
+    """PlanConfig.small_solve="unrolled" removes the triangular solves from the traced plan (the
+    belief's own state-sampling Cholesky stays) and gives the same costs."""
+    belief = _random_belief(jax.random.key(25), SMALL.state_dim)
+    key = jax.random.key(26)
+    configs = {name: PlanConfig(num_candidates=8, horizon=3, implicit_steps=1, small_solve=name)
+               for name in ("lapack", "unrolled")}
+    prims = {name: _primitives(lambda b, k, c=c: plan(small_params, b, k, c), belief, key)
+             for name, c in configs.items()}
+    assert "triangular_solve" in prims["lapack"] and "triangular_solve" not in prims["unrolled"]
+    costs = {name: jax.jit(plan, static_argnames="config")(small_params, belief, key, c)[1].costs
+             for name, c in configs.items()}
+    assert np.ptp(np.asarray(costs["lapack"])) > 1e-4
+    np.testing.assert_allclose(costs["unrolled"], costs["lapack"], rtol=1e-5, atol=1e-5)

@@ -30,6 +30,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--unroll", type=int, default=1, help="lax.scan unroll of the explicit steps")
     parser.add_argument("--implicit-steps", type=int, default=None,
                         help="final steps with the implicit covariance (default: PlanConfig's)")
+    parser.add_argument("--small-solve", choices=("lapack", "unrolled"), default=None,
+                        help="13 x 13 innovation Cholesky/solve (default: PlanConfig's)")
     parser.add_argument("--precision", choices=("default", "high", "highest"), default="default",
                         help="jax.default_matmul_precision (GPU: default = TF32 tensor cores)")
     parser.add_argument("--realtime-ms", type=float, default=0.0, help="find the largest K within this")
@@ -70,7 +72,8 @@ def _xla_flops(fn, *args) -> float | None:
         return None
 
 
-def _xla_flops_per_plan(params, belief, k: int, horizon: int, implicit_steps: int) -> float | None:
+def _xla_flops_per_plan(params, belief, k: int, horizon: int, implicit_steps: int,
+                        small_solve: str = "lapack") -> float | None:
     """XLA's count: (H - r) x one vmapped explicit step + the vmapped implicit tail of r steps
     (a scan body would be counted once, hence the split)."""
     from activetouch import belief_rollout as br
@@ -87,10 +90,11 @@ def _xla_flops_per_plan(params, belief, k: int, horizon: int, implicit_steps: in
     w = jnp.zeros((k, c.state_dim))
     v = jnp.zeros((k, c.obs_dim))
     eps, jit_ = c.property_eps, c.cov_jitter
-    full = _xla_flops(jax.vmap(lambda cr, a, w, v: br._full_step(params, eps, jit_, cr, (a, w, v))), carries, a, w, v)
+    full = _xla_flops(jax.vmap(lambda cr, a, w, v: br._full_step(params, eps, jit_, cr, (a, w, v), small_solve)),
+                      carries, a, w, v)
     tail_noise = br.RolloutNoise(process=jnp.zeros((k, r, c.state_dim)), obs=jnp.zeros((k, r, c.obs_dim)))
     tail = _xla_flops(
-        jax.vmap(lambda cr, acts, nz: br._implicit_tail(params, eps, jit_, cr, acts, nz)),
+        jax.vmap(lambda cr, acts, nz: br._implicit_tail(params, eps, jit_, cr, acts, nz, small_solve)),
         carries, jnp.zeros((k, r, c.action_dim)), tail_noise,
     )
     if full is None or tail is None:
@@ -132,7 +136,8 @@ def _config(args, k: int):
     from activetouch.mpc import PlanConfig
 
     return PlanConfig(num_candidates=k, horizon=args.horizon, rollout=args.rollout,
-                      implicit_steps=args.implicit_steps, scan_unroll=args.unroll)
+                      implicit_steps=args.implicit_steps, scan_unroll=args.unroll,
+                      small_solve=args.small_solve)
 
 
 def _plan_records(args, params, belief) -> list[dict]:
@@ -144,13 +149,14 @@ def _plan_records(args, params, belief) -> list[dict]:
     for k in args.candidates:
         config = _config(args, k)
         rec = {"benchmark": "plan", "candidates": k, "horizon": args.horizon, "rollout": args.rollout,
-               "implicit_steps": config.implicit_steps, "matmul_precision": args.precision}
+               "implicit_steps": config.implicit_steps, "small_solve": config.small_solve,
+               "matmul_precision": args.precision}
         rec.update(time_plan(params, belief, config, args.repeats, args.seed))
         fpp = k * flops["per_candidate"]
         rec["flops_per_plan"] = fpp
         xla = None
         if args.rollout == "fused":
-            xla = _xla_flops_per_plan(params, belief, k, args.horizon, config.implicit_steps)
+            xla = _xla_flops_per_plan(params, belief, k, args.horizon, config.implicit_steps, config.small_solve)
         rec["xla_flops_per_plan"] = xla
         rec["gflops_per_s_median"] = fpp / rec["ms_per_plan"] / 1e6
         rec["gflops_per_s_best"] = fpp / rec["ms_min"] / 1e6
@@ -180,7 +186,8 @@ def _realtime_record(args, params, belief) -> dict:
         return lo
 
     rec = {"benchmark": "plan_realtime", "budget_ms": args.realtime_ms, "horizon": args.horizon,
-           "implicit_steps": args.implicit_steps, "largest_k": largest("ms_per_plan"),
+           "implicit_steps": args.implicit_steps, "small_solve": args.small_solve,
+           "largest_k": largest("ms_per_plan"),
            "largest_k_by_fastest_call": largest("ms_min"),
            "ms_by_k": {str(k): round(v["ms_per_plan"], 2) for k, v in sorted(timings.items())},
            "ms_min_by_k": {str(k): round(v["ms_min"], 2) for k, v in sorted(timings.items())}}
@@ -242,10 +249,12 @@ def _compare_optimizers(args) -> list[dict]:
 
 
 def run(args) -> list[dict]:
-    if args.implicit_steps is None:
-        from activetouch.mpc import PlanConfig
+    from activetouch.mpc import PlanConfig
 
+    if args.implicit_steps is None:
         args.implicit_steps = PlanConfig().implicit_steps
+    if args.small_solve is None:
+        args.small_solve = PlanConfig().small_solve
     with jax.default_matmul_precision(args.precision):
         return _run(args)
 
