@@ -113,6 +113,24 @@ def test_a_tiny_run_trains_evaluates_and_writes_metrics(tmp_path):
     assert any(changed) and int(run.state.step) == 8
 
 
+@pytest.mark.parametrize("task", ["mass", "toppling"])
+def test_the_loop_runs_on_the_other_tasks(task, tmp_path):
+    """mass and toppling (L-object, h* in cm) through collect / train / refresh / evaluate, with
+    the task's own property range and per-phase timings in the rows (short episodes)."""
+    config = dataclasses.replace(TINY, task=task, steps=20, batch=2, episode_steps=10, eval_every=20,
+                                 eval_episodes=2, buffer_episodes=4)
+    run = Run.create(config, str(tmp_path / task))
+    rows = run.train(progress=False)
+    run.close()
+    from envs_mjx.tasks.base import get_task_class
+
+    low, high = get_task_class(task).default_config().property_range
+    assert (run.config.model.property_low, run.config.model.property_high) == (low, high)
+    assert [r["env_steps"] for r in rows] == [0, 20] and all(r["task"] == task for r in rows)
+    assert all(r["mae"] is not None and np.isfinite(r["mae"]) and r["eval_nan_episodes"] == 0 for r in rows)
+    assert {"collect_s", "train_s", "refresh_s", "eval_s"} <= set(rows[-1])
+
+
 def test_overrides_parse_types_and_name_the_bad_field():
     c = apply_overrides(TINY, ["batch=5", "model.latent_dim=12", "plan.horizon=2", "train.loss.alpha=0.5",
                                "workspace_low_m=0.3,-0.1,0.0", "workspace_high_m=(0.7,0.1,0.2)", "eval_at_start=false"])
