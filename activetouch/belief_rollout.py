@@ -341,7 +341,8 @@ def rollout_flops(config, horizon: int, implicit_steps: int = 1) -> dict:
     tail = 0
     for k in range(r):
         depth = k + 1
-        apply = (4 * depth - 2) * n * n * d + 2 * n * n * d + depth * (7 * n * d + 4 * n * d * d)
+        # depth levels of (F_s^T v, F_s y, low-rank and diagonal terms) on H^T f32[n, D], then P_ss
+        apply = 4 * depth * n * n * d + 2 * n * n * d + depth * (7 * n * d + 4 * n * d * d)
         step = linearise + 4 * n * n + apply + 2 * n * d * d + chol + d * d
         if k < r - 1:
             step += world + n * d * d + d * d + 4 * n * d

@@ -333,3 +333,19 @@ def test_plan_config_small_solve_reaches_the_rollout(small_params):
              for name, c in configs.items()}
     assert np.ptp(np.asarray(costs["lapack"])) > 1e-4
     np.testing.assert_allclose(costs["unrolled"], costs["lapack"], rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("implicit_steps", [1, 3])
+def test_analytic_rollout_flops_match_xla_cost_analysis(implicit_steps):
+    """`rollout_flops` (the benchmark's GFLOP/s) agrees with XLA's own count of the compiled
+    rollout within 5 % (latent 32, D 13, H 6; XLA counts a scan body once, hence the benchmark's split)."""
+    from activetouch import filter as ekf
+    from activetouch.belief_rollout import rollout_flops
+    from activetouch.benchmarks.plan import _xla_flops_per_plan
+
+    config = SMALL.replace(latent_dim=32, hidden_dim=32, obs_dim=13)
+    params = models.init_params(jax.random.key(30), config)
+    k, horizon = 4, 6
+    xla = _xla_flops_per_plan(params, ekf.initial_belief(params), k, horizon, implicit_steps)
+    analytic = k * rollout_flops(config, horizon, implicit_steps)["per_candidate"]
+    assert xla is not None and abs(analytic / xla - 1) < 0.05, (analytic, xla)
