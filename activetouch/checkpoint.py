@@ -47,7 +47,7 @@ class RunCheckpointer:
     def save(self, step: int, config, train_state, buffer, meta: dict, beliefs_derivable: bool) -> None:
         """beliefs_derivable: the buffer's beliefs equal `refresh_beliefs(train_state.params, buffer)`
         (or are all zero for an empty buffer): they are then left out (module doc)."""
-        from activetouch.loop import config_to_dict
+        from activetouch.loop_config import config_to_dict
 
         root_key = jax.random.key_data(jax.random.key(config.seed))
         state = {"train": train_state, "episodes": _episodes_of(buffer), "key": root_key}
@@ -105,7 +105,7 @@ def restore_run(directory: str, step: int | None = None, sharding=None, with_buf
     recomputed (module doc); `with_buffer=False` (evaluation only) restores no buffer at all."""
     from activetouch.data import Dataset, replay_beliefs
     from activetouch.filter import Belief
-    from activetouch.loop import LoopConfig, buffer_shapes, config_from_dict
+    from activetouch.loop_config import LoopConfig, buffer_shapes, config_from_dict
     from activetouch.models import init_params
     from activetouch.train import init_train_state
 

@@ -140,14 +140,17 @@ def make_dataset(params, obs, actions, property_physical, chunk: int = 256, beli
     )
 
 
-def sample_batch(dataset: Dataset, key, batch_size: int, seq_len: int) -> Batch:
+def sample_batch(dataset: Dataset, key, batch_size: int, seq_len: int, num_episodes=None) -> Batch:
     """Uniformly random episodes and start steps t in [0, T - L] (multiples of belief_stride);
-    belief0 = the stored belief at t. Jittable with batch_size and seq_len static."""
+    belief0 = the stored belief at t. Jittable with batch_size and seq_len static.
+    num_episodes: sample only the first rows (an int, may be traced: a partly filled replay
+    buffer); None = all E."""
     if seq_len > dataset.horizon:
         raise ValueError(f"seq_len={seq_len} exceeds the episode length T={dataset.horizon}")
     k = dataset.belief_stride
     ke, kt = jax.random.split(key)
-    episode = jax.random.randint(ke, (batch_size,), 0, dataset.n_episodes)
+    rows = dataset.n_episodes if num_episodes is None else num_episodes
+    episode = jax.random.randint(ke, (batch_size,), 0, rows)
     slot = jax.random.randint(kt, (batch_size,), 0, (dataset.horizon - seq_len) // k + 1)
     start = k * slot
 

@@ -44,18 +44,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from activetouch import filter as F
-from activetouch.data import Batch, Dataset
+from activetouch.data import Dataset
 from activetouch.models import init_params
 from activetouch.loop_config import (  # noqa: F401  (re-exported)
     BACKENDS,
     METHODS,
     LoopConfig,
     apply_overrides,
+    buffer_shapes,
     config_from_dict,
     config_to_dict,
 )
 from activetouch.mpc import plan, sample_candidates
-from activetouch.train import TrainState, init_train_state, mean_over_applied_steps, train_step
+from activetouch.train import TrainState, init_train_state, mean_over_applied_steps, train_epoch
 # Feature-map scales per observation block: 7 joint angles (rad), 3 forces (N), 3 torques (N m).
 OBS_SCALE = (0.1,) * 7 + (5.0,) * 3 + (0.5,) * 3
 
@@ -261,14 +262,6 @@ def rest_observation(config: LoopConfig) -> np.ndarray:
 # Replay buffer and training
 
 
-def buffer_shapes(config: LoopConfig) -> dict[str, tuple[int, ...]]:
-    """Shapes of the replay buffer's arrays: obs, actions, property, belief mean and cov."""
-    c, E, T = config.model, config.buffer_episodes, config.horizon
-    n1 = c.state_dim
-    return {"obs": (E, T, c.obs_dim), "actions": (E, T, c.action_dim), "property": (E,),
-            "mean": (E, T + 1, n1), "cov": (E, T + 1, n1, n1)}
-
-
 def empty_buffer(config: LoopConfig) -> Dataset:
     """A Dataset of `buffer_episodes` zero rows (filled FIFO; `filled` rows are valid)."""
     z = {k: jnp.zeros(shape, jnp.float32) for k, shape in buffer_shapes(config).items()}
@@ -289,30 +282,6 @@ def write_episodes(buffer: Dataset, episodes: Episodes, cursor: int) -> tuple[Da
                      beliefs=F.Belief(mean=put(buffer.beliefs.mean, episodes.mean),
                                       cov=put(buffer.beliefs.cov, episodes.cov)))
     return buffer, cursor + int(keep.size), int(keep.size)
-
-
-def sample_filled(buffer: Dataset, filled, key, batch_size: int, seq_len: int) -> Batch:
-    """Like data.sample_batch, restricted to the first `filled` (traced int) rows."""
-    ke, kt = jax.random.split(key)
-    episode = jax.random.randint(ke, (batch_size,), 0, filled)
-    start = jax.random.randint(kt, (batch_size,), 0, buffer.horizon - seq_len + 1)
-    take = jax.vmap(lambda x, e, t: jax.lax.dynamic_slice_in_dim(x[e], t, seq_len, axis=0), in_axes=(None, 0, 0))
-    return Batch(obs=take(buffer.obs, episode, start), actions=take(buffer.actions, episode, start),
-                 property=buffer.property[episode],
-                 belief0=F.Belief(mean=buffer.beliefs.mean[episode, start], cov=buffer.beliefs.cov[episode, start]))
-
-
-def _train_chunk(state: TrainState, buffer: Dataset, filled, key, num_steps: int):
-    cfg = state.config
-
-    def body(state, k):
-        kb, kl = jax.random.split(k)
-        return train_step(state, sample_filled(buffer, filled, kb, cfg.batch_size, cfg.seq_len), kl)
-
-    return jax.lax.scan(body, state, jax.random.split(key, num_steps))
-
-
-train_chunk = jax.jit(_train_chunk, static_argnums=4)
 
 
 def _refresh(params, buffer: Dataset, chunk: int) -> Dataset:
@@ -478,7 +447,7 @@ class Run:
         filled = min(c.cursor, cfg.buffer_episodes)
         info = {"collect_nan_episodes": nan_eps, "train_loss": None, "train_skipped": int(self.state.skipped)}
         if filled > 0:
-            self.state, m = train_chunk(self.state, self.buffer, jnp.int32(filled), k_train, cfg.train_steps)
+            self.state, m = train_epoch(self.state, self.buffer, k_train, cfg.train_steps, jnp.int32(filled))
             info["train_loss"] = mean_over_applied_steps(m)["loss"]
             info["train_skipped"] = int(self.state.skipped)
         t2 = time.perf_counter()

@@ -110,6 +110,14 @@ class LoopConfig:
         )
 
 
+def buffer_shapes(config: LoopConfig) -> dict[str, tuple[int, ...]]:
+    """Shapes of the replay buffer's arrays: obs, actions, property, belief mean and cov."""
+    c, E, T = config.model, config.buffer_episodes, config.horizon
+    n1 = c.state_dim
+    return {"obs": (E, T, c.obs_dim), "actions": (E, T, c.action_dim), "property": (E,),
+            "mean": (E, T + 1, n1), "cov": (E, T + 1, n1, n1)}
+
+
 def _task_default_steps(task: str) -> int:
     from envs_mjx.tasks.base import get_task_class
 

@@ -83,19 +83,20 @@ def train_step(state: TrainState, batch: Batch, key) -> tuple[TrainState, dict]:
 train_step_jit = jax.jit(train_step)
 
 
-def _train_epoch(state: TrainState, dataset: Dataset, key, num_steps: int):
+def _train_epoch(state: TrainState, dataset: Dataset, key, num_steps: int, num_episodes=None):
     cfg = state.config
 
     def body(state, k):
         kb, kl = jax.random.split(k)
-        batch = sample_batch(dataset, kb, cfg.batch_size, cfg.seq_len)
+        batch = sample_batch(dataset, kb, cfg.batch_size, cfg.seq_len, num_episodes)
         return train_step(state, batch, kl)
 
     return jax.lax.scan(body, state, jax.random.split(key, num_steps))
 
 
 train_epoch = jax.jit(_train_epoch, static_argnums=3)
-train_epoch.__doc__ = """num_steps train steps on random batches of `dataset`, one compiled call.
+train_epoch.__doc__ = """num_steps train steps on random batches of `dataset` (of its first
+`num_episodes` rows if given: traced, e.g. a partly filled replay buffer), one compiled call.
 Returns (state, metrics stacked over steps)."""
 
 
