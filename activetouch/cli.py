@@ -21,6 +21,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="run the main job end to end on the CPU with defaults")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", default="runs/demo", help="output directory (default runs/demo)")
+    demo.add_argument("--final-episodes", type=int, default=100,
+                      help="episodes of the final evaluation of both methods (default 100)")
 
     from activetouch.cli_run import add_eval_parser, add_plot_parser, add_train_parser
 
@@ -50,7 +52,10 @@ def main(argv: list[str] | None = None) -> None:
     if args.command == "demo":
         from activetouch.demo import main as demo_main
 
-        demo_main(seed=args.seed, out_dir=args.out)
+        if args.final_episodes < 2:
+            print(f"activetouch: error: --final-episodes must be >= 2, got {args.final_episodes}", file=sys.stderr)
+            sys.exit(2)
+        demo_main(seed=args.seed, out_dir=args.out, final_episodes=args.final_episodes)
     elif args.command in ("train", "eval", "plot"):
         from activetouch.cli_run import run_command
 
@@ -65,7 +70,12 @@ def main(argv: list[str] | None = None) -> None:
                 bench_args = sub.parse_args([])
             else:
                 bench_args = args
-            _print_records(module.run(bench_args), args.json)
+            try:
+                records = module.run(bench_args)
+            except ValueError as e:  # bad arguments: one line, before anything compiles
+                print(f"activetouch: error: bench {name}: {e}", file=sys.stderr)
+                sys.exit(2)
+            _print_records(records, args.json)
 
 
 if __name__ == "__main__":

@@ -46,6 +46,13 @@ def test_bad_config_fails_with_one_line_naming_the_field(args, field, tmp_path, 
     assert not (tmp_path / "run").exists()  # nothing was built
 
 
+def test_bad_bench_argument_fails_with_one_line_naming_it(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["bench", "plan", "--realtime-ms", "50", "--realtime-start", "6"])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1 and "--realtime-start" in err
+
+
 def test_bad_config_in_a_fresh_process_exits_2_without_importing_the_filter(tmp_path):
     code = ("import sys; from activetouch import cli\n"
             "try:\n    cli.main(['train', '--out', sys.argv[1], '--config', 'plan.horizon=0'])\n"

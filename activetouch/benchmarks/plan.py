@@ -35,6 +35,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--precision", choices=("default", "high", "highest"), default="default",
                         help="jax.default_matmul_precision (GPU: default = TF32 tensor cores)")
     parser.add_argument("--realtime-ms", type=float, default=0.0, help="find the largest K within this")
+    parser.add_argument("--realtime-start", type=int, default=4,
+                        help="first K of the --realtime-ms search (doubled while it fits; e.g. 4096 on a GPU)")
+    parser.add_argument("--realtime-step", type=int, default=4,
+                        help="resolution of the --realtime-ms search: K is a multiple of this")
     parser.add_argument("--compare-optimizers", action="store_true")
     parser.add_argument("--seed", type=int, default=0)
 
@@ -166,8 +170,10 @@ def _plan_records(args, params, belief) -> list[dict]:
 
 
 def _realtime_record(args, params, belief) -> dict:
-    """Largest K (a multiple of 4) whose median plan time is <= args.realtime_ms (and, as a
-    best-case figure for a shared machine, the largest whose fastest call is)."""
+    """Largest K (a multiple of args.realtime_step) whose median plan time is <= args.realtime_ms
+    (and, as a best-case figure for a shared machine, the largest whose fastest call is). The
+    search doubles K from args.realtime_start while it fits, then bisects."""
+    step = args.realtime_step
 
     timings = {}
 
@@ -177,11 +183,11 @@ def _realtime_record(args, params, belief) -> dict:
         return timings[k]
 
     def largest(stat):
-        lo, hi = 0, 4
+        lo, hi = 0, args.realtime_start
         while measure(hi)[stat] <= args.realtime_ms:  # bracket by doubling
             lo, hi = hi, 2 * hi
-        while hi - lo > 4:  # bisect on multiples of 4
-            mid = (lo + hi) // 8 * 4
+        while hi - lo > step:  # bisect on multiples of step
+            mid = (lo + hi) // (2 * step) * step
             lo, hi = (mid, hi) if measure(mid)[stat] <= args.realtime_ms else (lo, mid)
         return lo
 
@@ -255,6 +261,9 @@ def run(args) -> list[dict]:
         args.implicit_steps = PlanConfig().implicit_steps
     if args.small_solve is None:
         args.small_solve = PlanConfig().small_solve
+    if args.realtime_step < 1 or args.realtime_start < args.realtime_step or args.realtime_start % args.realtime_step:
+        raise ValueError(f"--realtime-start {args.realtime_start} must be a positive multiple of "
+                         f"--realtime-step {args.realtime_step}")
     with jax.default_matmul_precision(args.precision):
         return _run(args)
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# GPU benchmarks in one call (device machine): bash experiments/gpu/bench_gpu.sh [env] [filter] [plan]
+# GPU benchmarks in one call (device machine): bash experiments/gpu/bench_gpu.sh [env] [env-mass] [filter] [plan] [realtime]
 # Writes JSON lines to $OUT/gpu_bench.jsonl (and prints them).
 set -u
 source experiments/gpu/setup.sh || exit 1
@@ -18,5 +18,8 @@ for what in "$@"; do
       timeout 120 python3 -m activetouch bench filter --json 2>&1 | grep -v warp | tee -a "$out" ;;
     plan)
       timeout 200 python3 -m activetouch bench plan --candidates 1024 4096 8192 16384 --horizon 10 --json 2>&1 | grep -v warp | tee -a "$out" ;;
+    realtime)  # largest K within 50 ms (20 Hz), searched from 4096 on multiples of 256
+      timeout 400 python3 -m activetouch bench plan --candidates 4096 --horizon 10 --realtime-ms 50 \
+        --realtime-start 4096 --realtime-step 256 --repeats 5 --json 2>&1 | grep -v warp | tee -a "$out" ;;
   esac
 done
