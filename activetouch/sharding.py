@@ -33,7 +33,6 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from activetouch import mpc, train
-from activetouch.data import sample_batch
 
 AXIS = "devices"
 
@@ -257,14 +256,8 @@ def sharded_train_epoch(mesh: Mesh):
     rep, data = replicated(mesh), batch_sharded(mesh)
 
     def epoch(state, dataset, key, num_steps: int):
-        cfg = state.config
-
-        def body(state, k):
-            kb, kl = jax.random.split(k)
-            batch = jax.lax.with_sharding_constraint(sample_batch(dataset, kb, cfg.batch_size, cfg.seq_len), data)
-            return train.train_step(state, batch, kl)
-
-        return jax.lax.scan(body, state, jax.random.split(key, num_steps))
+        return train._train_epoch(state, dataset, key, num_steps,
+                                  place_batch=lambda b: jax.lax.with_sharding_constraint(b, data))
 
     jitted = jax.jit(epoch, static_argnums=3, in_shardings=(rep, rep, rep), out_shardings=(rep, rep))
 

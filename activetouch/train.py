@@ -83,12 +83,16 @@ def train_step(state: TrainState, batch: Batch, key) -> tuple[TrainState, dict]:
 train_step_jit = jax.jit(train_step)
 
 
-def _train_epoch(state: TrainState, dataset: Dataset, key, num_steps: int, num_episodes=None):
+def _train_epoch(state: TrainState, dataset: Dataset, key, num_steps: int, num_episodes=None, place_batch=None):
+    """place_batch: optional Batch -> Batch applied to every sampled batch (e.g. a sharding
+    constraint: `activetouch.sharding.sharded_train_epoch`)."""
     cfg = state.config
 
     def body(state, k):
         kb, kl = jax.random.split(k)
         batch = sample_batch(dataset, kb, cfg.batch_size, cfg.seq_len, num_episodes)
+        if place_batch is not None:
+            batch = place_batch(batch)
         return train_step(state, batch, kl)
 
     return jax.lax.scan(body, state, jax.random.split(key, num_steps))
