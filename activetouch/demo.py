@@ -2,9 +2,12 @@
 
 Trains the learned EKF + information-gathering MPC from scratch (C-MuJoCo backend, a CPU-sized
 config: `demo_config()`), and, in the same run, the random-policy + estimator baseline with the
-same budget and the same evaluation episodes. Prints the MAE per evaluation of both, writes
-metrics.jsonl per run, the MAE-vs-env-steps figure and the final episode's belief figure (and a
-frame strip where an OpenGL backend is available) under `out_dir`.
+same budget and the same evaluation episodes. Prints the MAE per evaluation of both (10 episodes,
+the paper's protocol), then a final evaluation of both on `final_episodes` (default 100) fresh
+episodes, the same properties for both, with standard errors: the verdict "mpc below random"
+uses it, because 10 episodes cannot separate MAEs a few millimetres apart. Writes metrics.jsonl
+per run, the MAE-vs-env-steps figure and the final episode's belief figure (and a frame strip
+where an OpenGL backend is available) under `out_dir`.
 """
 
 from __future__ import annotations
@@ -38,13 +41,15 @@ def demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:
         # neither where nor how to touch: the same box is used by the random baseline.
         workspace_low_m=(0.45, -0.08, 0.0),
         workspace_high_m=(0.65, 0.08, 0.20),
-        # The plan reuses its previous best sequence (shifted) as one candidate (beyond the paper):
-        # with H = 12 steps (0.6 s, ~15 cm of travel) plans stay consistent long enough to reach the
-        # object from the start pose.
+        # The plan reuses its previous best sequence (shifted) as one candidate (beyond the paper),
+        # so that plans stay consistent long enough to reach the object from the start pose.
         warm_start=True,
         model=ModelConfig(latent_dim=16, hidden_dim=32, n_layers=2),
         train=TrainConfig(batch_size=32, seq_len=10, refresh_chunk=320),
-        plan=PlanConfig(num_candidates=64, horizon=12),
+        # H = 20 steps (1 s; the paper gives no horizon): with H = 12 the plans touched the block's
+        # top less often than random motions did and did not beat random beyond noise
+        # (`python experiments/demo_horizon.py`, README "The demo").
+        plan=PlanConfig(num_candidates=64, horizon=20),
     )
 
 
@@ -62,12 +67,47 @@ def _table(rows_by_method: dict) -> str:
     return "\n".join(lines)
 
 
-def main(seed: int = 0, out_dir: str = "runs/demo", **overrides) -> dict:
+def _final_line(finals: dict) -> str:
+    m, r = finals["mpc"], finals["random"]
+    gap = (r["mae"] - m["mae"]) / (m["mae_se"] ** 2 + r["mae_se"] ** 2) ** 0.5
+    verdict = "below" if m["mae"] < r["mae"] else "NOT below"
+    nan = sum(f["eval_nan_episodes"] for f in finals.values())
+    return (f"final evaluation, {m['episodes']} fresh episodes each: mpc {m['mae']:.4f} +- {m['mae_se']:.4f} m, "
+            f"random + estimator {r['mae']:.4f} +- {r['mae_se']:.4f} m (mean +- standard error) -> mpc is "
+            f"{verdict} random ({gap:+.1f} standard errors){f'; {nan} non-finite episodes left out' if nan else ''}")
+
+
+def final_evaluation(run, episodes: int, return_episodes: bool = False):
+    """MAE (physical units) of `run`'s current estimator and controller on `episodes` episodes drawn
+    from a key that depends only on the seed (the same properties for every method): a dict with
+    mae, mae_std, mae_se (standard error of the mean), eval_nan_episodes, episodes; with
+    return_episodes, also the collected `loop.Episodes`."""
+    import jax
+
+    from activetouch.loop import Run, evaluate_episodes
+
+    config = dataclasses.replace(run.config, eval_episodes=episodes)
+    big = Run(config, run.out_dir, run.state, None, run.counters, run.rest_obs)
+    try:
+        with jax.default_matmul_precision(config.matmul_precision):
+            key = jax.random.fold_in(jax.random.key(config.seed + 2_000_003), 0)
+            collected = big.eval_collector(run.state.params, key)
+            row, _, _ = evaluate_episodes(run.state.params, collected)
+    finally:
+        big.close()
+    ok = episodes - row["eval_nan_episodes"]
+    se = row["mae_std"] / ok ** 0.5 if ok > 1 else float("nan")
+    summary = {"mae": row["mae"], "mae_std": row["mae_std"], "mae_se": se,
+               "eval_nan_episodes": row["eval_nan_episodes"], "episodes": episodes}
+    return (summary, collected) if return_episodes else summary
+
+
+def main(seed: int = 0, out_dir: str = "runs/demo", final_episodes: int = 100, **overrides) -> dict:
     from activetouch.loop import Run
 
     t_start = time.perf_counter()
     shutil.rmtree(out_dir, ignore_errors=True)
-    results = {}
+    results, finals = {}, {}
     print("activetouch demo: height task, learned EKF + information-gathering MPC vs random policy + estimator")
     for method in ("mpc", "random"):
         config = dataclasses.replace(demo_config(method, seed), **overrides)
@@ -80,12 +120,13 @@ def main(seed: int = 0, out_dir: str = "runs/demo", **overrides) -> dict:
                   f"NLL {r['nll']:.2f}  wall {r['wall_s']:.0f} s", flush=True)
 
         results[method] = run.train(progress=False, on_row=show)
+        finals[method] = final_evaluation(run, final_episodes)
         run.close()
     print()
     print(_table(results))
-    final = {m: rows[-1]["mae"] for m, rows in results.items()}
-    verdict = "below" if final["mpc"] < final["random"] else "NOT below"
-    print(f"final MAE: mpc {final['mpc']:.4f} m, random + estimator {final['random']:.4f} m -> mpc is {verdict} random")
+    last = {m: rows[-1]["mae"] for m, rows in results.items()}
+    print(f"last evaluation (10 episodes): mpc {last['mpc']:.4f} m, random + estimator {last['random']:.4f} m")
+    print(_final_line(finals))
     from activetouch import plots
 
     fig_curve = os.path.join(out_dir, "mae_vs_env_steps.png")
@@ -99,4 +140,4 @@ def main(seed: int = 0, out_dir: str = "runs/demo", **overrides) -> dict:
     message = render_episode_strip(npz, os.path.join(out_dir, "episode_frames.png"))
     print(message)
     print(f"demo finished in {time.perf_counter() - t_start:.0f} s")
-    return {"final_mae": final, "rows": results}
+    return {"final": finals, "rows": results}

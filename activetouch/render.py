@@ -32,8 +32,8 @@ def _frames(npz_path: str, episode: int, every: int, width: int, height: int) ->
     data = mujoco.MjData(model)
     renderer = mujoco.Renderer(model, height, width)
     cam = mujoco.MjvCamera()
-    cam.lookat[:] = (0.42, 0.0, 0.30)
-    cam.distance, cam.azimuth, cam.elevation = 1.5, 140.0, -15.0
+    cam.lookat[:] = (0.40, 0.0, 0.25)  # between the arm and the object area (tip starts at x 0.45 m)
+    cam.distance, cam.azimuth, cam.elevation = 1.05, 135.0, -12.0
     frames = []
     for qpos in d["qpos"][episode][::every]:
         data.qpos[:] = qpos
@@ -77,4 +77,4 @@ def render_episode_strip(npz_path: str, out_png: str, episode: int = 0, timeout_
 
 if __name__ == "__main__":
     npz, out, ep = sys.argv[1], sys.argv[2], int(sys.argv[3]) if len(sys.argv) > 3 else 0
-    _write(_frames(npz, ep, every=3, width=240, height=180), out, gif=True)
+    _write(_frames(npz, ep, every=3, width=320, height=240), out, gif=True)

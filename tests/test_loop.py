@@ -173,11 +173,14 @@ def test_mjx_collection_matches_the_filter_and_c_backend_properties(tiny):
 
 @pytest.mark.slow
 def test_demo_beats_the_random_policy_plus_estimator(tmp_path):
-    """`make demo` itself (minutes): the final MAE of the method is below random + estimator."""
+    """`make demo` itself (minutes): on the final evaluation (100 fresh episodes, the same for both),
+    the method's MAE is below random + estimator."""
     from activetouch.demo import main
 
     result = main(out_dir=str(tmp_path / "demo"))
-    assert result["final_mae"]["mpc"] < result["final_mae"]["random"]
+    final = result["final"]
+    assert final["mpc"]["episodes"] == 100 and final["mpc"]["eval_nan_episodes"] == 0
+    assert final["mpc"]["mae"] < final["random"]["mae"]
     assert (tmp_path / "demo" / "mae_vs_env_steps.png").exists() and (tmp_path / "demo" / "episode_belief.png").exists()
 
 
@@ -189,3 +192,20 @@ def test_random_controller_accepts_a_cem_plan_config():
     act = make_controller(config.resolved(), task=None)
     action, _ = act(None, None, jax.random.key(0), jnp.array([0.5, 0.0, 0.1]), 0, None, None)
     assert action.shape == (3,) and bool(jnp.all(jnp.abs(action) <= config.plan.action_limit_m + 1e-6))
+
+
+def test_demo_final_evaluation_uses_the_same_episodes_for_every_method(tmp_path):
+    """demo.final_evaluation: the requested episode count, the same true properties for mpc and
+    random (a key of the seed only), and mae_se = mae_std / sqrt(episodes)."""
+    from activetouch.demo import final_evaluation
+
+    out = {}
+    for method in ("mpc", "random"):
+        run = Run.create(dataclasses.replace(TINY, method=method), str(tmp_path / method))
+        out[method] = final_evaluation(run, 5, return_episodes=True)
+        run.close()
+    (s_mpc, ep_mpc), (s_rnd, ep_rnd) = out["mpc"], out["random"]
+    assert ep_mpc.prop.shape == (5,) and s_mpc["episodes"] == 5 and s_mpc["eval_nan_episodes"] == 0
+    np.testing.assert_array_equal(ep_mpc.prop, ep_rnd.prop)
+    assert not np.allclose(ep_mpc.actions, ep_rnd.actions)  # different controllers did run
+    np.testing.assert_allclose(s_rnd["mae_se"], s_rnd["mae_std"] / np.sqrt(5))
