@@ -113,6 +113,7 @@ def test_a_tiny_run_trains_evaluates_and_writes_metrics(tmp_path):
     assert any(changed) and int(run.state.step) == 8
 
 
+@pytest.mark.slow  # ~55 s; the default suite runs the loop on the height task
 @pytest.mark.parametrize("task", ["mass", "toppling"])
 def test_the_loop_runs_on_the_other_tasks(task, tmp_path):
     """mass and toppling (L-object, h* in cm) through collect / train / refresh / evaluate, with
@@ -195,17 +196,17 @@ def test_random_controller_accepts_a_cem_plan_config():
 
 
 def test_demo_final_evaluation_uses_the_same_episodes_for_every_method(tmp_path):
-    """demo.final_evaluation: the requested episode count, the same true properties for mpc and
-    random (a key of the seed only), and mae_se = mae_std / sqrt(episodes)."""
+    """demo.final_evaluation: the requested episode count, the same true properties for two
+    methods (a key of the seed only), and mae_se = mae_std / sqrt(episodes)."""
     from activetouch.demo import final_evaluation
 
     out = {}
-    for method in ("mpc", "random"):
+    for method in ("hand", "random"):
         run = Run.create(dataclasses.replace(TINY, method=method), str(tmp_path / method))
         out[method] = final_evaluation(run, 5, return_episodes=True)
         run.close()
-    (s_mpc, ep_mpc), (s_rnd, ep_rnd) = out["mpc"], out["random"]
-    assert ep_mpc.prop.shape == (5,) and s_mpc["episodes"] == 5 and s_mpc["eval_nan_episodes"] == 0
-    np.testing.assert_array_equal(ep_mpc.prop, ep_rnd.prop)
-    assert not np.allclose(ep_mpc.actions, ep_rnd.actions)  # different controllers did run
+    (s_hand, ep_hand), (s_rnd, ep_rnd) = out["hand"], out["random"]
+    assert ep_hand.prop.shape == (5,) and s_hand["episodes"] == 5 and s_hand["eval_nan_episodes"] == 0
+    np.testing.assert_array_equal(ep_hand.prop, ep_rnd.prop)
+    assert not np.allclose(ep_hand.actions, ep_rnd.actions)  # different controllers did run
     np.testing.assert_allclose(s_rnd["mae_se"], s_rnd["mae_std"] / np.sqrt(5))
