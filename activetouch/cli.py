@@ -53,8 +53,9 @@ def main(argv: list[str] | None = None) -> None:
         from activetouch.demo import main as demo_main
 
         if args.final_episodes < 2:
-            print(f"activetouch: error: --final-episodes must be >= 2, got {args.final_episodes}", file=sys.stderr)
-            sys.exit(2)
+            from activetouch.cli_run import _fail
+
+            sys.exit(_fail(f"--final-episodes must be >= 2, got {args.final_episodes}"))
         demo_main(seed=args.seed, out_dir=args.out, final_episodes=args.final_episodes)
     elif args.command in ("train", "eval", "plot"):
         from activetouch.cli_run import run_command
@@ -73,8 +74,9 @@ def main(argv: list[str] | None = None) -> None:
             try:
                 records = module.run(bench_args)
             except ValueError as e:  # bad arguments: one line, before anything compiles
-                print(f"activetouch: error: bench {name}: {e}", file=sys.stderr)
-                sys.exit(2)
+                from activetouch.cli_run import _fail
+
+                sys.exit(_fail(f"bench {name}: {e}"))
             _print_records(records, args.json)
 
 

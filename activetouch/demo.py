@@ -84,17 +84,17 @@ def final_evaluation(run, episodes: int, return_episodes: bool = False):
     return_episodes, also the collected `loop.Episodes`."""
     import jax
 
-    from activetouch.loop import Run, evaluate_episodes
+    from activetouch.loop import Collector, evaluate_episodes
 
-    config = dataclasses.replace(run.config, eval_episodes=episodes)
-    big = Run(config, run.out_dir, run.state, None, run.counters, run.rest_obs)
+    config = run.config
+    collector = Collector(config, episodes, run.rest_obs)
     try:
         with jax.default_matmul_precision(config.matmul_precision):
             key = jax.random.fold_in(jax.random.key(config.seed + 2_000_003), 0)
-            collected = big.eval_collector(run.state.params, key)
+            collected = collector(run.state.params, key)
             row, _, _ = evaluate_episodes(run.state.params, collected)
     finally:
-        big.close()
+        collector.close()
     ok = episodes - row["eval_nan_episodes"]
     se = row["mae_std"] / ok ** 0.5 if ok > 1 else float("nan")
     summary = {"mae": row["mae"], "mae_std": row["mae_std"], "mae_se": se,
