@@ -30,13 +30,21 @@ the arithmetic, which is what makes the planner fast:
    simulation (its observation would only move the mean, which no later step uses).
 3. For the learned GRU, F_s is built transposed (`models.GRUCell.jacobian_transposed`: column scalings of
    the stored kernels, a contiguous pass, instead of row scalings of transposed kernels).
-4. Under jit, Jacobians that a call does not use (the world simulation calls the same
-   linearisations) are removed by dead-code elimination.
+4. The world simulation uses the model's Jacobian-free `transition`/`emission` where it has them
+   (under jit, unused Jacobians would be removed as dead code anyway).
 5. The D x D innovation solve (Cholesky of S, then L^-1 applied to U^T, u and the innovation) is
    selectable, `small_solve=`: "lapack" (jnp.linalg.cholesky + solve_triangular; batched over
    candidates these become batched cuSOLVER/cuBLAS small-matrix calls on a GPU) or "unrolled"
    (`cholesky_unrolled` / `solve_lower_unrolled`: static loops over the D columns in plain
    elementwise jnp, which XLA fuses across the vmapped candidates). Same arithmetic up to rounding.
+6. How the implicit steps apply F_s is selectable, `implicit_jacobian=`: "dense" (each level
+   stores F_s^T f32[n,n] per candidate) or "factored" (the GRU's F_s^T = diag(z) + shared kernels
+   x per-candidate column scalings, `models.GRUStateJacobian`: 3x the flops of a dense product, but
+   under vmap the shared kernels make each application ONE large GEMM over all candidates, and no
+   per-candidate n x n array is stored or read). With implicit_steps = H and "factored", the
+   rollout forms no per-candidate n x n array at all: the only n x n matrix is the current
+   belief's covariance, shared by every candidate. That trades the memory traffic of [K, n, n]
+   arrays (what bounds the explicit steps on a GPU) for (2 j) shared-weight GEMMs at depth j.
 
 The result equals `activetouch.filter.predict`/`update` applied step by step (tested to 1e-4;
 measured 1e-7 at the paper's sizes). Differences in numerics: the n x n block is not
@@ -54,6 +62,7 @@ import numpy as np
 from jax.scipy.linalg import solve_triangular
 
 SMALL_SOLVES = ("lapack", "unrolled")
+IMPLICIT_JACOBIANS = ("dense", "factored")
 
 
 class RolloutNoise(NamedTuple):
@@ -132,12 +141,19 @@ class _Carry(NamedTuple):
 
 
 def _world_step(params, eps, x_s, x_m, a, w, v):
-    """One step of the generative model: (s', m', o')."""
+    """One step of the generative model: (s', m', o'). Jacobian-free where the model has
+    `transition`/`emission` (else its linearisations, whose Jacobians jit removes as dead code)."""
     n = x_s.shape[0]
-    s_mean, _, _, q_std = params.linearise_dynamics(x_s, x_m, a)
+    if hasattr(params, "transition"):
+        s_mean, q_std = params.transition(x_s, x_m, a)
+    else:
+        s_mean, _, _, q_std = params.linearise_dynamics(x_s, x_m, a)
     s_next = s_mean + q_std * w[:n]
     m_next = x_m + eps * w[n]
-    o_mean, _, r_std = params.linearise_observation(s_next)
+    if hasattr(params, "emission"):
+        o_mean, r_std = params.emission(s_next)
+    else:
+        o_mean, _, r_std = params.linearise_observation(s_next)
     return s_next, m_next, o_mean + r_std * v
 
 
@@ -149,6 +165,29 @@ def _linearise_dynamics_t(params, s, m, a):
         return params.linearise_dynamics_transposed(s, m, a)
     s_next, f_s, f_m, q_std = params.linearise_dynamics(s, m, a)
     return s_next, f_s.T, f_m, q_std
+
+
+class _DenseJacobian(NamedTuple):
+    """F_s held as its transpose ft = F_s^T f32[n, n] (one per candidate), with the interface of
+    `models.GRUStateJacobian`."""
+
+    ft: jax.Array
+
+    def transpose_apply(self, v: jax.Array) -> jax.Array:
+        return self.ft @ v
+
+    def apply(self, y: jax.Array) -> jax.Array:
+        return self.ft.T @ y
+
+
+def _linearise_dynamics_op(params, s, m, a, implicit_jacobian: str):
+    """(s_next, F_s as an operator with .apply / .transpose_apply, F_m, q_std). "factored" uses the
+    model's `linearise_dynamics_factored` where it has one (the learned GRU: shared kernels and
+    per-candidate diagonals, no per-candidate n x n array), else the dense F_s^T."""
+    if implicit_jacobian == "factored" and hasattr(params, "linearise_dynamics_factored"):
+        return params.linearise_dynamics_factored(s, m, a)
+    s_next, ft, f_m, q_std = _linearise_dynamics_t(params, s, m, a)
+    return s_next, _DenseJacobian(ft), f_m, q_std
 
 
 def _full_step(params, eps, jitter, carry: _Carry, inputs, small_solve: str = "unrolled"):
@@ -186,10 +225,10 @@ def _full_step(params, eps, jitter, carry: _Carry, inputs, small_solve: str = "u
 
 class _Level(NamedTuple):
     """One implicit covariance step: P_k = F_s P_{k-1} F_s^T + F_m fp^T + c F_m^T + diag(q_var)
-    - W^T W, with ft = F_s^T f32[n,n], f_m, fp = F_s p_{k-1}, c, q_var f32[n], w_mat f32[D,n]
-    (None while the step's update is pending)."""
+    - W^T W, with f_s the operator F_s (`_DenseJacobian` or `models.GRUStateJacobian`), f_m,
+    fp = F_s p_{k-1}, c, q_var f32[n], w_mat f32[D,n] (None while the step's update is pending)."""
 
-    ft: jax.Array
+    f_s: object
     f_m: jax.Array
     fp: jax.Array
     c: jax.Array
@@ -199,11 +238,12 @@ class _Level(NamedTuple):
 
 def _apply_cov(p_explicit: jax.Array, levels: tuple, v: jax.Array) -> jax.Array:
     """P_ss v for the implicit covariance `levels` on top of the explicit p_explicit f32[n,n];
-    v: f32[n, k]. Costs (4 len(levels) + 2) n^2 k flops: no n^3 term."""
+    v: f32[n, k]. Costs (4 len(levels) + 2) n^2 k flops with dense F_s (3x the 4 with factored
+    ones): no n^3 term."""
     if not levels:
         return p_explicit @ v
     lv = levels[-1]
-    out = lv.ft.T @ _apply_cov(p_explicit, levels[:-1], lv.ft @ v)
+    out = lv.f_s.apply(_apply_cov(p_explicit, levels[:-1], lv.f_s.transpose_apply(v)))
     out = out + jnp.outer(lv.f_m, lv.fp @ v) + jnp.outer(lv.c, lv.f_m @ v) + lv.q_var[:, None] * v
     if lv.w_mat is not None:
         out = out - lv.w_mat.T @ (lv.w_mat @ v)
@@ -211,7 +251,7 @@ def _apply_cov(p_explicit: jax.Array, levels: tuple, v: jax.Array) -> jax.Array:
 
 
 def _implicit_tail(params, eps, jitter, carry: _Carry, actions, noise: RolloutNoise,
-                   small_solve: str = "unrolled") -> jax.Array:
+                   small_solve: str = "unrolled", implicit_jacobian: str = "dense") -> jax.Array:
     """The last r = len(actions) steps without ever forming a predicted covariance: each step
     needs only P'_ss H^T (n x D), obtained by applying the stored steps to H^T (`_apply_cov`).
     Step j of the tail costs (4 j + 2) n^2 D covariance flops instead of 4 n^3."""
@@ -226,10 +266,10 @@ def _implicit_tail(params, eps, jitter, carry: _Carry, actions, noise: RolloutNo
         a = actions[k]
         if not last:  # the last observation would only move the mean, which nothing uses
             x_s, x_m, obs = _world_step(params, eps, x_s, x_m, a, noise.process[k], noise.obs[k])
-        s_bar, ft, f_m, q_std = _linearise_dynamics_t(params, mu_s, mu_m, a)
-        fp = p_sm @ ft
+        s_bar, f_s, f_m, q_std = _linearise_dynamics_op(params, mu_s, mu_m, a, implicit_jacobian)
+        fp = f_s.apply(p_sm)
         c = fp + f_m * p_mm
-        pending = _Level(ft=ft, f_m=f_m, fp=fp, c=c, q_var=q_std * q_std, w_mat=None)
+        pending = _Level(f_s=f_s, f_m=f_m, fp=fp, c=c, q_var=q_std * q_std, w_mat=None)
         o_bar, h_s, r_std = params.linearise_observation(s_bar)
         u_mat = _apply_cov(carry.p_ss, levels + (pending,), h_s.T)  # P'_ss H^T, [n, D]
         u_vec = h_s @ c
@@ -257,6 +297,7 @@ def belief_log_sigmas(
     unroll: int | bool = 1,
     implicit_steps: int = 1,
     small_solve: str = "unrolled",
+    implicit_jacobian: str = "dense",
 ) -> jax.Array:
     """log sigma^m_t (normalised units) for t = 1..H of the simulated belief: f32[H].
 
@@ -264,9 +305,12 @@ def belief_log_sigmas(
     state [s; m]; actions: f32[H, A]; noise: RolloutNoise with leading axis H; unroll: passed
     to `lax.scan` over the explicit steps; implicit_steps: how many final steps (1..H) use the
     implicit covariance (`_implicit_tail`; fewer flops, narrower matrix products); small_solve:
-    how the D x D innovation covariance is factored and solved, one of SMALL_SOLVES (module doc 5).
+    how the D x D innovation covariance is factored and solved, one of SMALL_SOLVES (module doc 5);
+    implicit_jacobian: how the implicit steps apply F_s, one of IMPLICIT_JACOBIANS (module doc 6).
     """
     _small_solvers(small_solve)  # validates before tracing anything
+    if implicit_jacobian not in IMPLICIT_JACOBIANS:
+        raise ValueError(f"implicit_jacobian must be one of {IMPLICIT_JACOBIANS}, got {implicit_jacobian!r}")
     c = params.config
     n = c.latent_dim
     eps = c.property_eps
@@ -292,7 +336,8 @@ def belief_log_sigmas(
         )
         outputs.append(log_sigma_head)
     tail_noise = RolloutNoise(process=noise.process[head:], obs=noise.obs[head:])
-    outputs.append(_implicit_tail(params, eps, jitter, carry, actions[head:], tail_noise, small_solve))
+    outputs.append(_implicit_tail(params, eps, jitter, carry, actions[head:], tail_noise, small_solve,
+                                  implicit_jacobian))
     return jnp.concatenate(outputs)
 
 
@@ -315,12 +360,14 @@ def belief_log_sigmas_reference(params, belief, x0, actions, noise: RolloutNoise
     return log_sigma
 
 
-def rollout_flops(config, horizon: int, implicit_steps: int = 1) -> dict:
+def rollout_flops(config, horizon: int, implicit_steps: int = 1, implicit_jacobian: str = "dense") -> dict:
     """Analytic floating-point operation count of `belief_log_sigmas` for one candidate with the
     learned model's architecture (GRU n, MLPs of n_layers x hidden_dim), multiply-add = 2 flops,
     elementwise activations not counted (checked against XLA's cost analysis by the benchmark).
     Returns {"full_step", "tail", "per_candidate", "covariance_predict"} in flops; the n^3 term
-    is the explicit predicted covariance F_s P F_s^T of each of the H - implicit_steps head steps."""
+    is the explicit predicted covariance F_s P F_s^T of each of the H - implicit_steps head steps.
+    With implicit_jacobian="factored" an F_s product costs 6 n^2 per column (3 kernel blocks)
+    instead of 2 n^2, and the tail builds no dense F_s^T."""
     n, d, a = config.latent_dim, config.obs_dim, config.action_dim
     h, layers = config.hidden_dim, config.n_layers
     r = max(1, min(implicit_steps, horizon))
@@ -338,12 +385,15 @@ def rollout_flops(config, horizon: int, implicit_steps: int = 1) -> dict:
     chol = d**3 // 3
     update = 2 * n * n * d + 2 * n * d * d + chol + n * d * d + 2 * n * n * d + 6 * n * d
     full = world + linearise + cov_predict + update
+    factored = implicit_jacobian == "factored"
+    f_cost = 6 * n * n if factored else 2 * n * n  # one F_s (or F_s^T) product, per column
+    tail_linearise = linearise - 8 * n * n if factored else linearise
     tail = 0
     for k in range(r):
         depth = k + 1
         # depth levels of (F_s^T v, F_s y, low-rank and diagonal terms) on H^T f32[n, D], then P_ss
-        apply = 4 * depth * n * n * d + 2 * n * n * d + depth * (7 * n * d + 4 * n * d * d)
-        step = linearise + 4 * n * n + apply + 2 * n * d * d + chol + d * d
+        apply = 2 * depth * f_cost * d + 2 * n * n * d + depth * (7 * n * d + 4 * n * d * d)
+        step = tail_linearise + f_cost + 2 * n * n + apply + 2 * n * d * d + chol + d * d
         if k < r - 1:
             step += world + n * d * d + d * d + 4 * n * d
         tail += step

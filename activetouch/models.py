@@ -15,12 +15,14 @@ The GRU cell is written out (gates from two `nnx.Linear` maps, "reset after" for
     h' = (1 - z) * c + z * h
 
 so that its Jacobian is analytic and cheap: dh'/dh is diag(z) plus row-scaled copies of the three
-hidden weight matrices (O(n^2) elementwise work, no matmul); see `dynamics_jacobian`.
+hidden weight matrices (O(n^2) elementwise work, no matmul); see `dynamics_jacobian`. The planner
+can also apply it without forming it (`GRUStateJacobian`: the kernels are shared by all states).
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -36,6 +38,36 @@ def _inverse_softplus(y: float) -> float:
 def _std_head(raw: jax.Array, init_std: float, floor: float) -> jax.Array:
     """Positive std with a floor; equals init_std where raw == 0."""
     return floor + jax.nn.softplus(raw + _inverse_softplus(init_std - floor))
+
+
+class GRUStateJacobian(NamedTuple):
+    """F = dh'/dh of one GRU step, factored: F^T = diag(diag) + sum_g kernel_g diag(scale_g) over
+    the gate blocks g = z, r, c, with kernel f32[n, 3n] (the hidden kernel as stored, [in, out];
+    shared by every state and candidate) and diag f32[n], scale f32[3n] (per state). Applying it
+    costs 6 n^2 flops per column and reads no per-state n x n array."""
+
+    kernel: jax.Array
+    diag: jax.Array
+    scale: jax.Array
+
+    def transpose_apply(self, v: jax.Array) -> jax.Array:
+        """F^T v for v f32[n] or f32[n, k]."""
+        col = (slice(None),) + (None,) * (v.ndim - 1)
+        stacked = jnp.concatenate([v, v, v]) * self.scale[col]
+        return self.diag[col] * v + self.kernel @ stacked
+
+    def apply(self, y: jax.Array) -> jax.Array:
+        """F y for y f32[n] or f32[n, k]."""
+        n = self.diag.shape[0]
+        col = (slice(None),) + (None,) * (y.ndim - 1)
+        gates = (self.kernel.T @ y) * self.scale[col]  # [3n(, k)]
+        return self.diag[col] * y + gates[:n] + gates[n : 2 * n] + gates[2 * n :]
+
+    def dense_transposed(self) -> jax.Array:
+        """F^T f32[n, n] (column scalings of the stored kernel blocks, one contiguous pass)."""
+        n = self.diag.shape[0]
+        hidden = self.kernel * self.scale[None, :]
+        return jnp.diag(self.diag) + hidden[:, :n] + hidden[:, n : 2 * n] + hidden[:, 2 * n :]
 
 
 class GRUCell(nnx.Module):
@@ -67,12 +99,11 @@ class GRUCell(nnx.Module):
         z, _, _, c = self.gates(h, x)
         return (1.0 - z) * c + z * h
 
-    def jacobian_transposed(self, h: jax.Array, x: jax.Array):
-        """(h' f32[n], (dh'/dh)^T f32[n, n], (dh'/dx)^T f32[X, n]), analytically.
+    def jacobian_factored(self, h: jax.Array, x: jax.Array):
+        """(h' f32[n], F: GRUStateJacobian (dh'/dh without forming it), (dh'/dx)^T f32[X, n]).
 
-        Built TRANSPOSED because the kernels are stored [in, out] (d gate_i / d h_j = kernel[j, i]):
-        the transpose is diag(z) plus COLUMN scalings of the kernels as stored, one contiguous
-        pass (measured ~7x faster than forming dh'/dh at K = 256 candidates on a 2-core CPU).
+        dh'/dh^T = diag(z) + sum over the z, r, c blocks of (hidden kernel block) diag(scale_block):
+        the kernels are shared by every state; only z and the scales (4 n numbers) depend on h, x.
         """
         z, r, u, c = self.gates(h, x)
         h_next = (1.0 - z) * c + z * h
@@ -83,11 +114,19 @@ class GRUCell(nnx.Module):
         scale = jnp.concatenate([(h - c) * dz, dc * u * dr, dc * r])
         scale_x = jnp.concatenate([(h - c) * dz, dc * u * dr, dc])
         n = self.hidden_dim
-        hidden = self.hidden_gates.kernel[...] * scale[None, :]
-        f_h_t = jnp.diag(z) + hidden[:, :n] + hidden[:, n : 2 * n] + hidden[:, 2 * n :]
         inputs = self.input_gates.kernel[...] * scale_x[None, :]
         f_x_t = inputs[:, :n] + inputs[:, n : 2 * n] + inputs[:, 2 * n :]
-        return h_next, f_h_t, f_x_t
+        return h_next, GRUStateJacobian(self.hidden_gates.kernel[...], z, scale), f_x_t
+
+    def jacobian_transposed(self, h: jax.Array, x: jax.Array):
+        """(h' f32[n], (dh'/dh)^T f32[n, n], (dh'/dx)^T f32[X, n]), analytically.
+
+        Built TRANSPOSED because the kernels are stored [in, out] (d gate_i / d h_j = kernel[j, i]):
+        the transpose is diag(z) plus COLUMN scalings of the kernels as stored, one contiguous
+        pass (measured ~7x faster than forming dh'/dh at K = 256 candidates on a 2-core CPU).
+        """
+        h_next, f_h, f_x_t = self.jacobian_factored(h, x)
+        return h_next, f_h.dense_transposed(), f_x_t
 
     def jacobian(self, h: jax.Array, x: jax.Array):
         """(h' f32[n], dh'/dh f32[n, n], dh'/dx f32[n, X]): the transposes of jacobian_transposed."""
@@ -172,6 +211,11 @@ class Params:
         """Like linearise_dynamics with F_s TRANSPOSED (the planner's hot loop, no transpose)."""
         s_next, f_s_t, f_x_t = self.module().dynamics.jacobian_transposed(s, _gru_input(m, a))
         return s_next, f_s_t, f_x_t[0], process_std(self, s, m, a)
+
+    def linearise_dynamics_factored(self, s, m, a):
+        """Like linearise_dynamics with F_s as a `GRUStateJacobian` (applied, never formed)."""
+        s_next, f_s, f_x_t = self.module().dynamics.jacobian_factored(s, _gru_input(m, a))
+        return s_next, f_s, f_x_t[0], process_std(self, s, m, a)
 
     def linearise_observation(self, s):
         """(o f32[D], H f32[D,n], obs_std f32[D])."""

@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 
 from activetouch.belief_rollout import (
+    IMPLICIT_JACOBIANS,
     SMALL_SOLVES,
     RolloutNoise,
     belief_log_sigmas,
@@ -68,6 +69,8 @@ class PlanConfig:
     scan_unroll: int = 1  # lax.scan unroll of the explicit steps
     small_solve: str = "unrolled"  # D x D innovation solve, "unrolled" or "lapack" (belief_rollout doc 5;
     # unrolled measured 1.6x faster per plan on a 2-core CPU at K = 256, 3 % on an H100 at K = 4096)
+    implicit_jacobian: str = "dense"  # how implicit steps apply F_s, "dense" or "factored" (belief_rollout
+    # doc 6; "factored" with implicit_steps = horizon forms no per-candidate n x n array: for GPUs)
 
     def __post_init__(self):
         for name in ("num_candidates", "horizon", "implicit_steps", "scan_unroll"):
@@ -101,6 +104,9 @@ class PlanConfig:
             raise ValueError(f"PlanConfig.rollout must be 'fused' or 'reference', got {self.rollout!r}")
         if self.small_solve not in SMALL_SOLVES:
             raise ValueError(f"PlanConfig.small_solve must be one of {SMALL_SOLVES}, got {self.small_solve!r}")
+        if self.implicit_jacobian not in IMPLICIT_JACOBIANS:
+            raise ValueError(f"PlanConfig.implicit_jacobian must be one of {IMPLICIT_JACOBIANS}, "
+                             f"got {self.implicit_jacobian!r}")
 
     @property
     def round_sizes(self) -> tuple[int, ...]:
@@ -187,7 +193,7 @@ def _evaluate(params, belief, candidates, worlds, world_offset: int, config: Pla
     if config.rollout == "fused":
         rollout = functools.partial(
             belief_log_sigmas, implicit_steps=config.implicit_steps, unroll=config.scan_unroll,
-            small_solve=config.small_solve,
+            small_solve=config.small_solve, implicit_jacobian=config.implicit_jacobian,
         )
     else:
         rollout = belief_log_sigmas_reference

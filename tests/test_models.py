@@ -44,6 +44,25 @@ def test_analytic_gru_jacobian_equals_jacfwd(dtype, tol):
             np.testing.assert_allclose(f_m, jac_m(params, s, m, a), atol=tol)
 
 
+def test_factored_gru_jacobian_applies_like_the_dense_one():
+    """GRUStateJacobian.apply / transpose_apply (shared kernels, per-state diagonals) equal products
+    with the autodiff Jacobian, for vectors and blocks of columns; dense_transposed is its F^T."""
+    with jax.enable_x64(True):
+        config = ModelConfig(dtype="float64", **SMALL)
+        params = _perturbed(models.init_params(jax.random.key(0), config), jax.random.key(7))
+        s, m, a = _point(config)
+        s_next, f_op, f_m, q_std = params.linearise_dynamics_factored(s, m, a)
+        f_s = jax.jacfwd(models.dynamics, 1)(params, s, m, a)
+        np.testing.assert_allclose(s_next, models.dynamics(params, s, m, a), atol=1e-12)
+        np.testing.assert_allclose(f_m, jax.jacfwd(models.dynamics, 2)(params, s, m, a), atol=1e-12)
+        np.testing.assert_allclose(q_std, models.process_std(params, s, m, a), atol=1e-12)
+        np.testing.assert_allclose(f_op.dense_transposed(), f_s.T, atol=1e-12)
+        block = jax.random.normal(jax.random.key(8), (config.latent_dim, 5), jnp.float64)
+        for v in (block, block[:, 0]):
+            np.testing.assert_allclose(f_op.apply(v), f_s @ v, atol=1e-12)
+            np.testing.assert_allclose(f_op.transpose_apply(v), f_s.T @ v, atol=1e-12)
+
+
 def test_jacobians_equal_finite_differences():
     with jax.enable_x64(True):
         config = ModelConfig(dtype="float64", **SMALL)

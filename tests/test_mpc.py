@@ -55,17 +55,20 @@ def test_transposed_gru_jacobian_equals_models(small_params):
     np.testing.assert_allclose(f_m, jac[1], rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize("horizon,implicit_steps", [(1, 1), (4, 1), (4, 3), (4, 4)])
-def test_fused_rollout_equals_filter_predict_update(small_params, horizon, implicit_steps):
-    """The fused rollout (explicit head + implicit tail) equals activetouch.filter's
-    predict/update step by step."""
+@pytest.mark.parametrize("horizon,implicit_steps,implicit_jacobian",
+                         [(1, 1, "dense"), (4, 1, "dense"), (4, 3, "dense"), (4, 4, "dense"),
+                          (4, 2, "factored"), (5, 5, "factored")])
+def test_fused_rollout_equals_filter_predict_update(small_params, horizon, implicit_steps, implicit_jacobian):
+    """The fused rollout (explicit head + implicit tail, dense or factored F_s) equals
+    activetouch.filter's predict/update step by step."""
     n1 = SMALL.state_dim
     belief = _random_belief(jax.random.key(2), n1)
     x0 = belief.mean + 0.1 * jax.random.normal(jax.random.key(3), (n1,))
     actions = 0.05 * jax.random.normal(jax.random.key(4), (horizon, 3))
     noise = sample_rollout_noise(jax.random.key(5), horizon, n1, SMALL.obs_dim, jnp.float32)
-    fused = jax.jit(belief_log_sigmas, static_argnames="implicit_steps")(
-        small_params, belief, x0, actions, noise, implicit_steps=implicit_steps)
+    fused = jax.jit(belief_log_sigmas, static_argnames=("implicit_steps", "implicit_jacobian"))(
+        small_params, belief, x0, actions, noise, implicit_steps=implicit_steps,
+        implicit_jacobian=implicit_jacobian)
     ref = jax.jit(belief_log_sigmas_reference)(small_params, belief, x0, actions, noise)
     assert fused.shape == (horizon,) and np.all(np.isfinite(fused))
     np.testing.assert_allclose(fused, ref, rtol=1e-4, atol=1e-5)
@@ -140,7 +143,8 @@ def test_candidates_respect_action_limit_and_workspace():
 @pytest.mark.parametrize(
     "field,value",
     [("num_candidates", 0), ("horizon", 0), ("action_std_m", -0.1), ("action_limit_m", -1.0),
-     ("cem_elite_fraction", 0.0), ("rollout", "jacfwd"), ("small_solve", "cusolver")],
+     ("cem_elite_fraction", 0.0), ("rollout", "jacfwd"), ("small_solve", "cusolver"),
+     ("implicit_jacobian", "sparse")],
 )
 def test_bad_config_raises_before_compiling(field, value):
     with pytest.raises(ValueError, match=field):
@@ -335,8 +339,9 @@ def test_plan_config_small_solve_reaches_the_rollout(small_params):
     np.testing.assert_allclose(costs["unrolled"], costs["lapack"], rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("implicit_steps", [1, 3])
-def test_analytic_rollout_flops_match_xla_cost_analysis(implicit_steps):
+@pytest.mark.parametrize("implicit_steps,implicit_jacobian", [(1, "dense"), (3, "dense"), (3, "factored"),
+                                                              (6, "factored")])
+def test_analytic_rollout_flops_match_xla_cost_analysis(implicit_steps, implicit_jacobian):
     """`rollout_flops` (the benchmark's GFLOP/s) agrees with XLA's own count of the compiled
     rollout within 5 % (latent 32, D 13, H 6; XLA counts a scan body once, hence the benchmark's split)."""
     from activetouch import filter as ekf
@@ -346,6 +351,42 @@ def test_analytic_rollout_flops_match_xla_cost_analysis(implicit_steps):
     config = SMALL.replace(latent_dim=32, hidden_dim=32, obs_dim=13)
     params = models.init_params(jax.random.key(30), config)
     k, horizon = 4, 6
-    xla = _xla_flops_per_plan(params, ekf.initial_belief(params), k, horizon, implicit_steps)
-    analytic = k * rollout_flops(config, horizon, implicit_steps)["per_candidate"]
+    xla = _xla_flops_per_plan(params, ekf.initial_belief(params), k, horizon, implicit_steps,
+                              implicit_jacobian=implicit_jacobian)
+    analytic = k * rollout_flops(config, horizon, implicit_steps, implicit_jacobian)["per_candidate"]
     assert xla is not None and abs(analytic / xla - 1) < 0.05, (analytic, xla)
+
+
+def test_factored_all_implicit_rollout_forms_no_per_candidate_square_array(small_params):
+    """With implicit_steps = H and implicit_jacobian="factored", the rollout vmapped over K
+    candidates has no [K, n, n] value in its jaxpr (the dense form has them), and the same costs."""
+    n, k, horizon = SMALL.latent_dim, 6, 4
+    belief = _random_belief(jax.random.key(40), SMALL.state_dim)
+    x0 = belief.mean
+    candidates = 0.05 * jax.random.normal(jax.random.key(41), (k, horizon, 3))
+    noise = sample_rollout_noise(jax.random.key(42), horizon, SMALL.state_dim, SMALL.obs_dim, jnp.float32)
+
+    def costs(jacobian):
+        def one(seq):
+            return belief_log_sigmas(small_params, belief, x0, seq, noise, implicit_steps=horizon,
+                                     implicit_jacobian=jacobian)
+        return jax.vmap(one)
+
+    def square_shapes(jacobian):
+        jaxpr = jax.make_jaxpr(costs(jacobian))(candidates).jaxpr
+        shapes = set()
+
+        def walk(jp):
+            for eqn in jp.eqns:
+                shapes.update(tuple(v.aval.shape) for v in eqn.outvars if hasattr(v.aval, "shape"))
+                for value in eqn.params.values():
+                    for sub in value if isinstance(value, (tuple, list)) else (value,):
+                        sub = getattr(sub, "jaxpr", sub)  # a ClosedJaxpr's Jaxpr
+                        if hasattr(sub, "eqns"):
+                            walk(sub)
+        walk(jaxpr)
+        return {s for s in shapes if len(s) >= 3 and s[0] == k and s[-2:] == (n, n)}
+
+    assert square_shapes("dense") and not square_shapes("factored")
+    np.testing.assert_allclose(jax.jit(costs("factored"))(candidates), jax.jit(costs("dense"))(candidates),
+                               rtol=1e-5, atol=1e-5)

@@ -32,6 +32,9 @@ def add_arguments(parser) -> None:
                         help="final steps with the implicit covariance (default: PlanConfig's)")
     parser.add_argument("--small-solve", choices=("lapack", "unrolled"), default=None,
                         help="13 x 13 innovation Cholesky/solve (default: PlanConfig's)")
+    parser.add_argument("--implicit-jacobian", choices=("dense", "factored"), default=None,
+                        help="how implicit steps apply F_s (default: PlanConfig's); "
+                             "'factored' with --implicit-steps = --horizon forms no per-candidate n x n array")
     parser.add_argument("--precision", choices=("default", "high", "highest"), default="default",
                         help="jax.default_matmul_precision (GPU: default = TF32 tensor cores)")
     parser.add_argument("--realtime-ms", type=float, default=0.0, help="find the largest K within this")
@@ -77,7 +80,7 @@ def _xla_flops(fn, *args) -> float | None:
 
 
 def _xla_flops_per_plan(params, belief, k: int, horizon: int, implicit_steps: int,
-                        small_solve: str = "lapack") -> float | None:
+                        small_solve: str = "lapack", implicit_jacobian: str = "dense") -> float | None:
     """XLA's count: (H - r) x one vmapped explicit step + the vmapped implicit tail of r steps
     (a scan body would be counted once, hence the split)."""
     from activetouch import belief_rollout as br
@@ -98,7 +101,8 @@ def _xla_flops_per_plan(params, belief, k: int, horizon: int, implicit_steps: in
                       carries, a, w, v)
     tail_noise = br.RolloutNoise(process=jnp.zeros((k, r, c.state_dim)), obs=jnp.zeros((k, r, c.obs_dim)))
     tail = _xla_flops(
-        jax.vmap(lambda cr, acts, nz: br._implicit_tail(params, eps, jit_, cr, acts, nz, small_solve)),
+        jax.vmap(lambda cr, acts, nz: br._implicit_tail(params, eps, jit_, cr, acts, nz, small_solve,
+                                                        implicit_jacobian)),
         carries, jnp.zeros((k, r, c.action_dim)), tail_noise,
     )
     if full is None or tail is None:
@@ -141,26 +145,27 @@ def _config(args, k: int):
 
     return PlanConfig(num_candidates=k, horizon=args.horizon, rollout=args.rollout,
                       implicit_steps=args.implicit_steps, scan_unroll=args.unroll,
-                      small_solve=args.small_solve)
+                      small_solve=args.small_solve, implicit_jacobian=args.implicit_jacobian)
 
 
 def _plan_records(args, params, belief) -> list[dict]:
     from activetouch.belief_rollout import rollout_flops
     from activetouch.mpc import PlanConfig
 
-    flops = rollout_flops(params.config, args.horizon, args.implicit_steps)
+    flops = rollout_flops(params.config, args.horizon, args.implicit_steps, args.implicit_jacobian)
     records = []
     for k in args.candidates:
         config = _config(args, k)
         rec = {"benchmark": "plan", "candidates": k, "horizon": args.horizon, "rollout": args.rollout,
                "implicit_steps": config.implicit_steps, "small_solve": config.small_solve,
-               "matmul_precision": args.precision}
+               "implicit_jacobian": config.implicit_jacobian, "matmul_precision": args.precision}
         rec.update(time_plan(params, belief, config, args.repeats, args.seed))
         fpp = k * flops["per_candidate"]
         rec["flops_per_plan"] = fpp
         xla = None
         if args.rollout == "fused":
-            xla = _xla_flops_per_plan(params, belief, k, args.horizon, config.implicit_steps, config.small_solve)
+            xla = _xla_flops_per_plan(params, belief, k, args.horizon, config.implicit_steps, config.small_solve,
+                                      config.implicit_jacobian)
         rec["xla_flops_per_plan"] = xla
         rec["gflops_per_s_median"] = fpp / rec["ms_per_plan"] / 1e6
         rec["gflops_per_s_best"] = fpp / rec["ms_min"] / 1e6
@@ -192,7 +197,7 @@ def _realtime_record(args, params, belief) -> dict:
         return lo
 
     rec = {"benchmark": "plan_realtime", "budget_ms": args.realtime_ms, "horizon": args.horizon,
-           "implicit_steps": args.implicit_steps, "small_solve": args.small_solve,
+           "implicit_steps": args.implicit_steps, "small_solve": args.small_solve, "implicit_jacobian": args.implicit_jacobian,
            "largest_k": largest("ms_per_plan"),
            "largest_k_by_fastest_call": largest("ms_min"),
            "ms_by_k": {str(k): round(v["ms_per_plan"], 2) for k, v in sorted(timings.items())},
@@ -261,6 +266,8 @@ def run(args) -> list[dict]:
         args.implicit_steps = PlanConfig().implicit_steps
     if args.small_solve is None:
         args.small_solve = PlanConfig().small_solve
+    if args.implicit_jacobian is None:
+        args.implicit_jacobian = PlanConfig().implicit_jacobian
     if args.realtime_step < 1 or args.realtime_start < args.realtime_step or args.realtime_start % args.realtime_step:
         raise ValueError(f"--realtime-start {args.realtime_start} must be a positive multiple of "
                          f"--realtime-step {args.realtime_step}")
