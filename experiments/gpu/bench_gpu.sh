@@ -2,9 +2,9 @@
 # GPU benchmarks in one call (device machine):
 #   bash experiments/gpu/bench_gpu.sh [env] [env-mass] [filter] [plan] [jacobian] [realtime]
 # Writes JSON lines to $OUT/gpu_bench.jsonl (and prints them). `jacobian` times K = 4096 with the
-# dense and the factored implicit Jacobian (3 implicit steps, and all 10), then K = 16384 for the
-# all-implicit factored one; `realtime` searches the largest K within 50 ms for the fastest variant
-# at K = 4096 measured before it in the same call (the defaults if none was).
+# dense implicit Jacobian (3 implicit steps, the default), the factored one with all 10 steps
+# implicit (and K = 16384), then the factored one with 3; `realtime` searches the largest K within
+# 50 ms for the variant fastest at K = 4096 before it in the same call (the defaults if none was).
 set -u
 source experiments/gpu/setup.sh || exit 1
 out=${OUT:-/tmp}/gpu_bench.jsonl
@@ -23,11 +23,11 @@ for what in "$@"; do
     plan)
       timeout 200 python3 -m activetouch bench plan --candidates 1024 4096 8192 16384 --horizon 10 --json 2>&1 | grep -v warp | tee -a "$out" ;;
     jacobian)
-      for variant in "--implicit-steps 3 --implicit-jacobian dense" "--implicit-steps 3 --implicit-jacobian factored" \
-                     "--implicit-steps 10 --implicit-jacobian factored"; do
-        timeout 120 python3 -m activetouch bench plan --candidates 4096 --horizon 10 $variant --json 2>&1 | grep -v warp | tee -a "$out"
-      done
-      timeout 120 python3 -m activetouch bench plan --candidates 16384 --horizon 10 --implicit-steps 10 \
+      timeout 120 python3 -m activetouch bench plan --candidates 4096 --horizon 10 --implicit-steps 3 \
+        --implicit-jacobian dense --json 2>&1 | grep -v warp | tee -a "$out"
+      timeout 180 python3 -m activetouch bench plan --candidates 4096 16384 --horizon 10 --implicit-steps 10 \
+        --implicit-jacobian factored --json 2>&1 | grep -v warp | tee -a "$out"
+      timeout 120 python3 -m activetouch bench plan --candidates 4096 --horizon 10 --implicit-steps 3 \
         --implicit-jacobian factored --json 2>&1 | grep -v warp | tee -a "$out" ;;
     realtime)  # largest K within 50 ms (20 Hz), searched from 4096 on multiples of 256
       best=$(python3 experiments/gpu/fastest_variant.py "$out")
