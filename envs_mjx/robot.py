@@ -167,10 +167,19 @@ def _vec(v) -> str:
     return " ".join(f"{x:.9g}" for x in v)
 
 
+def _segment(child_origin: str) -> str:
+    """A visual capsule from a link's joint to its child's origin (none when they coincide), so
+    that renders show a connected arm; massless and collision-free like every visual geom."""
+    if all(float(x) == 0.0 for x in child_origin.split()):
+        return ""
+    return f'<geom class="visual" fromto="0 0 0 {child_origin}" size="0.035"/>'
+
+
 def robot_mjcf(cfg: RobotConfig, task: Task, spring_ref: np.ndarray, tip_quat: np.ndarray,
                kp: np.ndarray, kv: np.ndarray) -> str:
     """Full MJCF (robot + table + the task's objects) as a string."""
     links = []
+    child_origins = [pos for pos, _ in LINK_FRAMES[1:]] + [f"0 0 {FLANGE_OFFSET_M}"]
     for i in range(7):
         mass, com, inertia = LINK_INERTIALS[i + 1]
         pos, quat = LINK_FRAMES[i]
@@ -181,6 +190,7 @@ def robot_mjcf(cfg: RobotConfig, task: Task, spring_ref: np.ndarray, tip_quat: n
             f'<joint name="joint{i + 1}" range="{lo} {hi}" armature="{ARMATURE[i]}" damping="{DAMPING[i]}" '
             f'frictionloss="{cfg.joint_frictionloss_nm:.9g}" stiffness="{cfg.posture_stiffness_nm_per_rad}" springref="{spring_ref[i]:.9g}"/>'
             f'<geom class="visual" fromto="0 0 -0.05 0 0 0.05" size="0.05"/>'
+            + _segment(child_origins[i])
         )
     L = cfg.finger_length_m
     tool = (
@@ -218,6 +228,7 @@ def robot_mjcf(cfg: RobotConfig, task: Task, spring_ref: np.ndarray, tip_quat: n
     <geom name="{TABLE_GEOM}" type="plane" pos="0 0 {TABLE_TOP_Z}" size="1.5 1.5 0.05" rgba="0.6 0.5 0.4 1"/>
     <body name="link0" pos="0 0 {TABLE_TOP_Z}">
       <inertial pos="{_vec(base_com)}" mass="{base_mass}" diaginertia="{_vec(base_inertia)}"/>
+      {_segment(LINK_FRAMES[0][0])}
       {arm}
     </body>
     {task.mjcf_worldbody()}
