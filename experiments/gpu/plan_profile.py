@@ -86,6 +86,7 @@ def settings(v: dict) -> dict:
     c = plan_config(v)
     return {"variant": v["name"], "candidates": c.num_candidates, "horizon": c.horizon,
             "small_solve": c.small_solve, "implicit_steps": c.implicit_steps,
+            "implicit_jacobian": c.implicit_jacobian,
             "scan_unroll": c.scan_unroll, "matmul_precision": v["precision"]}
 
 
@@ -270,9 +271,12 @@ def profile_variant(emit, params, belief, v: dict, trace_root: str, untraced_ms,
 # Main
 
 
-def variants_for(quick: bool) -> tuple[dict, int, int]:
-    """(first variants by name, K, big K): the baseline and unrolled; the rest is added later."""
+def variants_for(quick: bool, factored: bool = False) -> tuple[dict, int, int]:
+    """(first variants by name, K, big K): the baseline and unrolled; the rest is added later.
+    factored: only the all-implicit factored-Jacobian variant (timed and traced, nothing else)."""
     k = 256 if quick else 4096
+    if factored:
+        return {"factored_all": variant("factored_all", k, 10, implicit_steps=10, implicit_jacobian="factored")}, k, k
     first = {"baseline": variant("baseline", k, 10), "unrolled": variant("unrolled", k, 10, small_solve="unrolled")}
     return first, k, (512 if quick else 16384)
 
@@ -308,6 +312,8 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="K = 256, fewer variants (CPU smoke test)")
     p.add_argument("--repeats", type=int, default=None, help="timed calls per variant (20; quick: 3)")
+    p.add_argument("--factored", action="store_true",
+                   help="only time and trace implicit_steps 10 with the factored Jacobian")
     p.add_argument("--deadline-s", type=float, default=380.0, help="skip what starts after this")
     p.add_argument("--trace-dir", default=None, help="keep the traces here (default: a temp dir)")
     return p.parse_args(argv)
@@ -333,7 +339,7 @@ def main(argv=None) -> int:
         return 1
     params, belief = setup
 
-    first, k, big_k = variants_for(args.quick)
+    first, k, big_k = variants_for(args.quick, args.factored)
     variants, timed = dict(first), {}
 
     def run_time(name):
@@ -351,13 +357,14 @@ def main(argv=None) -> int:
             guarded(emit, f"profile:{name}", profile_variant, emit, params, belief, variants[name],
                     trace_root, untraced)
 
-    later = guarded(emit, "variants", later_variants, args.quick, k, faster_small_solve(timed)) or {}
+    later = {} if args.factored else (
+        guarded(emit, "variants", later_variants, args.quick, k, faster_small_solve(timed)) or {})
     variants.update(later)
     for name in later:
         run_time(name)
 
-    best = guarded(emit, "best", best_default_precision, timed, variants)
-    big = {"baseline": variants["baseline"]}
+    best = None if args.factored else guarded(emit, "best", best_default_precision, timed, variants)
+    big = {} if args.factored else {"baseline": variants["baseline"]}
     if best is not None and best["name"] != "baseline":
         big[best["name"]] = best
     for name, v in big.items():
