@@ -103,7 +103,9 @@ class Episodes:
     """B collected episodes (numpy): obs f32[B, T, D] (features), actions f32[B, T, 3] (m),
     beliefs mean f32[B, T+1, n+1] / cov f32[B, T+1, n+1, n+1] (the belief before each action, the
     last after the final observation), prop f32[B] (physical units), tip f32[B, T+1, 3] (m),
-    qpos f32[B, T+1, nq] (for rendering), finite bool[B] (no NaN/inf anywhere in the episode)."""
+    qpos f32[B, T+1, nq] (for rendering), episode_params {name: f32[B, ...]} (the task's other
+    drawn parameters, e.g. the toppling object's shape; {} for most tasks), finite bool[B] (no
+    NaN/inf anywhere in the episode)."""
 
     obs: np.ndarray
     actions: np.ndarray
@@ -112,6 +114,7 @@ class Episodes:
     prop: np.ndarray
     tip: np.ndarray
     qpos: np.ndarray
+    episode_params: dict = field(default_factory=dict)
     finite: np.ndarray = field(init=False)
 
     def __post_init__(self):
@@ -121,6 +124,8 @@ class Episodes:
 
 # ------------------------------------------------------------------------------------------------
 # Collection
+
+EPISODE_PARAM_PREFIX = "episode_param_"  # keys of Episodes.episode_params in the saved eval_*.npz
 
 
 def _compiled(config: LoopConfig, batch: int):
@@ -184,6 +189,7 @@ def _collect_mjx(env, act, filt, B: int, T: int, plan_horizon: int, params, k_re
         prop=states.prop,
         tip=jnp.concatenate([states.tip_pos[:, None], swap(tips)], 1),
         qpos=jnp.concatenate([states.data.qpos[:, None], swap(qpos)], 1),
+        episode_params=states.episode_params,
     )
 
 
@@ -213,7 +219,8 @@ class Collector:
             out = jax.device_get(self._mjx_jit(params, k_reset, k_act, self.rest))
         else:
             out = self._collect_c(params, k_reset, k_act)
-        return Episodes(**{k: np.asarray(v) for k, v in out.items()})
+        params_drawn = {k: np.asarray(v, np.float32) for k, v in out.pop("episode_params").items()}
+        return Episodes(**{k: np.asarray(v) for k, v in out.items()}, episode_params=params_drawn)
 
     def _collect_c(self, params, k_reset, k_act):
         """Host loop over T: jitted controller, C-MuJoCo physics step, jitted filter."""
@@ -243,7 +250,7 @@ class Collector:
         stack = lambda xs: np.stack([np.asarray(x) for x in xs], axis=1)  # noqa: E731
         return dict(obs=stack(obs), actions=stack(actions), mean=stack(means), cov=stack(covs),
                     prop=np.asarray(env.prop, np.float32), tip=stack(tips).astype(np.float32),
-                    qpos=stack(qpos).astype(np.float32))
+                    qpos=stack(qpos).astype(np.float32), episode_params={k: np.asarray(v, np.float32) for k, v in env.episode_params.items()})
 
 
 def rest_observation(config: LoopConfig) -> np.ndarray:
@@ -422,7 +429,8 @@ class Run:
             os.makedirs(d, exist_ok=True)
             np.savez_compressed(os.path.join(d, f"eval_{c.env_steps:09d}.npz"), property_mean=mean, property_std=std,
                                 truth=episodes.prop, tip=episodes.tip, qpos=episodes.qpos, actions=episodes.actions,
-                                finite=per_episode["finite"], task=self.config.task, env_steps=c.env_steps)
+                                finite=per_episode["finite"], task=self.config.task, env_steps=c.env_steps,
+                                **{EPISODE_PARAM_PREFIX + k: v for k, v in episodes.episode_params.items()})
         return row, per_episode
 
     def _due_for_eval(self, before: int, after: int) -> bool:

@@ -15,6 +15,20 @@ import sys
 import numpy as np
 
 
+def episode_model_overrides(task, model, saved, episode: int) -> dict:
+    """The model fields of one saved evaluation episode's object: its property (`saved["truth"]`)
+    and, where the evaluation saved them (`episode_param_*` keys, e.g. the toppling object's
+    drawn shape), the task's other drawn parameters; saved: the loaded eval_*.npz."""
+    import jax.numpy as jnp
+
+    from activetouch.loop import EPISODE_PARAM_PREFIX
+
+    prop = jnp.float32(saved["truth"][episode])
+    drawn = {k[len(EPISODE_PARAM_PREFIX):]: jnp.asarray(saved[k][episode]) for k in saved.files
+             if k.startswith(EPISODE_PARAM_PREFIX)}
+    return task.model_overrides(model, prop, drawn) if drawn else task.model_overrides(model, prop)
+
+
 def _frames(npz_path: str, episode: int, every: int, width: int, height: int) -> list[np.ndarray]:
     import mujoco
 
@@ -24,10 +38,7 @@ def _frames(npz_path: str, episode: int, every: int, width: int, height: int) ->
     task = str(d["task"])
     env = envs_mjx.make(task, backend="c", batch=1, nthread=1)
     model = env.world.model
-    import jax.numpy as jnp
-
-    prop = jnp.float32(d["truth"][episode])
-    for field, value in env.task.model_overrides(model, prop).items():
+    for field, value in episode_model_overrides(env.task, model, d, episode).items():
         getattr(model, field)[...] = np.asarray(value)
     data = mujoco.MjData(model)
     renderer = mujoco.Renderer(model, height, width)

@@ -210,3 +210,35 @@ def test_demo_final_evaluation_uses_the_same_episodes_for_every_method(tmp_path)
     np.testing.assert_array_equal(ep_hand.prop, ep_rnd.prop)
     assert not np.allclose(ep_hand.actions, ep_rnd.actions)  # different controllers did run
     np.testing.assert_allclose(s_rnd["mae_se"], s_rnd["mae_std"] / np.sqrt(5))
+
+
+def test_toppling_episodes_keep_the_drawn_object_and_the_render_uses_it(tmp_path):
+    """The collector keeps the task's drawn parameters (toppling: the L-object's shape, which the
+    property h* does not determine), the evaluation saves them, and the render's model fields come
+    from them rather than from the canonical object of h*."""
+    from activetouch.render import episode_model_overrides
+    from envs_mjx.tasks.toppling import TopplingTask
+
+    config = dataclasses.replace(TINY, task="toppling", method="random", batch=2, episode_steps=5).resolved()
+    params = init_params(jax.random.key(0), config.model)
+    collector = Collector(config, 2, rest_observation(config))
+    ep = collector(params, jax.random.key(4))
+    model = collector.env.world.model
+    collector.close()
+    task = TopplingTask()
+    assert set(ep.episode_params) == {"foot_length_m", "foot_mass_fraction", "total_mass_kg"}
+    rows = [{k: jnp.asarray(v[e]) for k, v in ep.episode_params.items()} for e in range(2)]
+    np.testing.assert_allclose([float(task.threshold_of(r)) for r in rows], ep.prop, rtol=1e-5)
+    saved_path = tmp_path / "eval.npz"
+    np.savez(saved_path, truth=ep.prop, **{"episode_param_" + k: v for k, v in ep.episode_params.items()})
+    saved = np.load(saved_path)
+    got = episode_model_overrides(task, model, saved, 1)
+    want = task.model_overrides(model, jnp.float32(ep.prop[1]), rows[1])
+    canonical = task.model_overrides(model, jnp.float32(ep.prop[1]))
+    for field in want:
+        np.testing.assert_allclose(got[field], want[field])
+    assert any(not np.allclose(want[f], canonical[f]) for f in want)  # the drawn object is not the canonical one
+    # a task without drawn parameters saves none and renders from the property alone
+    height = Collector(TINY.resolved(), 3, rest_observation(TINY.resolved()))
+    assert height(init_params(jax.random.key(0), TINY.resolved().model), jax.random.key(1)).episode_params == {}
+    height.close()
