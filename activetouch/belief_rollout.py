@@ -380,14 +380,15 @@ def rollout_flops(config, horizon: int, implicit_steps: int = 1, implicit_jacobi
     obs_fwd = mlp(n, d)
     obs_jac = obs_fwd + d * obs_fwd  # forward, then D reverse passes (input cotangents only)
     world = gru_fwd + proc + 2 * obs_fwd
-    linearise = gru_fwd + 8 * n * n + proc + obs_jac + obs_fwd  # + obs_std
+    dense_ft = 8 * n * n  # building F_s^T from the scaled kernel blocks
+    linearise = gru_fwd + dense_ft + proc + obs_jac + obs_fwd  # + obs_std
     cov_predict = 4 * n**3 + 8 * n * n
     chol = d**3 // 3
     update = 2 * n * n * d + 2 * n * d * d + chol + n * d * d + 2 * n * n * d + 6 * n * d
     full = world + linearise + cov_predict + update
     factored = implicit_jacobian == "factored"
     f_cost = 6 * n * n if factored else 2 * n * n  # one F_s (or F_s^T) product, per column
-    tail_linearise = linearise - 8 * n * n if factored else linearise
+    tail_linearise = linearise - dense_ft if factored else linearise
     tail = 0
     for k in range(r):
         depth = k + 1

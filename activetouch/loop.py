@@ -56,6 +56,7 @@ from activetouch.loop_config import (  # noqa: F401  (re-exported)
     config_to_dict,
 )
 from activetouch.mpc import plan, sample_candidates
+from activetouch.render import EPISODE_PARAM_PREFIX
 from activetouch.train import TrainState, init_train_state, mean_over_applied_steps, train_epoch
 # Feature-map scales per observation block: 7 joint angles (rad), 3 forces (N), 3 torques (N m).
 OBS_SCALE = (0.1,) * 7 + (5.0,) * 3 + (0.5,) * 3
@@ -124,8 +125,6 @@ class Episodes:
 
 # ------------------------------------------------------------------------------------------------
 # Collection
-
-EPISODE_PARAM_PREFIX = "episode_param_"  # keys of Episodes.episode_params in the saved eval_*.npz
 
 
 def _compiled(config: LoopConfig, batch: int):
@@ -250,7 +249,7 @@ class Collector:
         stack = lambda xs: np.stack([np.asarray(x) for x in xs], axis=1)  # noqa: E731
         return dict(obs=stack(obs), actions=stack(actions), mean=stack(means), cov=stack(covs),
                     prop=np.asarray(env.prop, np.float32), tip=stack(tips).astype(np.float32),
-                    qpos=stack(qpos).astype(np.float32), episode_params={k: np.asarray(v, np.float32) for k, v in env.episode_params.items()})
+                    qpos=stack(qpos).astype(np.float32), episode_params=env.episode_params)
 
 
 def rest_observation(config: LoopConfig) -> np.ndarray:

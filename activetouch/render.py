@@ -14,14 +14,14 @@ import sys
 
 import numpy as np
 
+EPISODE_PARAM_PREFIX = "episode_param_"  # keys of loop.Episodes.episode_params in a saved eval_*.npz
+
 
 def episode_model_overrides(task, model, saved, episode: int) -> dict:
     """The model fields of one saved evaluation episode's object: its property (`saved["truth"]`)
     and, where the evaluation saved them (`episode_param_*` keys, e.g. the toppling object's
     drawn shape), the task's other drawn parameters; saved: the loaded eval_*.npz."""
     import jax.numpy as jnp
-
-    from activetouch.loop import EPISODE_PARAM_PREFIX
 
     prop = jnp.float32(saved["truth"][episode])
     drawn = {k[len(EPISODE_PARAM_PREFIX):]: jnp.asarray(saved[k][episode]) for k in saved.files

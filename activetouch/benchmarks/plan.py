@@ -23,6 +23,8 @@ import numpy as np
 
 
 def add_arguments(parser) -> None:
+    from activetouch.belief_rollout import IMPLICIT_JACOBIANS, SMALL_SOLVES
+
     parser.add_argument("--candidates", type=int, nargs="+", default=[256], help="K values")
     parser.add_argument("--horizon", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=7)
@@ -30,9 +32,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--unroll", type=int, default=1, help="lax.scan unroll of the explicit steps")
     parser.add_argument("--implicit-steps", type=int, default=None,
                         help="final steps with the implicit covariance (default: PlanConfig's)")
-    parser.add_argument("--small-solve", choices=("lapack", "unrolled"), default=None,
+    parser.add_argument("--small-solve", choices=SMALL_SOLVES, default=None,
                         help="13 x 13 innovation Cholesky/solve (default: PlanConfig's)")
-    parser.add_argument("--implicit-jacobian", choices=("dense", "factored"), default=None,
+    parser.add_argument("--implicit-jacobian", choices=IMPLICIT_JACOBIANS, default=None,
                         help="how implicit steps apply F_s (default: PlanConfig's); "
                              "'factored' with --implicit-steps = --horizon forms no per-candidate n x n array")
     parser.add_argument("--precision", choices=("default", "high", "highest"), default="default",
