@@ -21,8 +21,9 @@ is the cheapest of all K.
 Speed: the rollout never builds a Jacobian by autodiff over the latent (analytic GRU Jacobian,
 D = 13 reverse passes for the observation model), keeps the augmented covariance in blocks, and
 skips the predicted covariance of the last `implicit_steps` steps; `small_solve` picks how the
-13 x 13 innovation covariance is factored (LAPACK-style calls or an unrolled, fusible loop); see
-`belief_rollout` and `python -m activetouch bench plan`.
+13 x 13 innovation covariance is factored (LAPACK-style calls or an unrolled, fusible loop), and
+`explicit_covariance="pallas"` runs each explicit covariance step as one Triton kernel on a GPU
+(`covariance_kernel`); see `belief_rollout` and `python -m activetouch bench plan`.
 
 Batching over environments is the caller's `jax.vmap` over (belief, key[, tip_position]); see
 `plan_batch`. `plan_jit` is `plan` jitted with the config static: it compiles once per config.
@@ -41,11 +42,13 @@ import jax
 import jax.numpy as jnp
 
 from activetouch.belief_rollout import (
+    EXPLICIT_COVARIANCES,
     IMPLICIT_JACOBIANS,
     SMALL_SOLVES,
     RolloutNoise,
     belief_log_sigmas,
     belief_log_sigmas_reference,
+    check_explicit_covariance,
     sample_states,
 )
 
@@ -71,6 +74,8 @@ class PlanConfig:
     # unrolled measured 1.6x faster per plan on a 2-core CPU at K = 256, 3 % on an H100 at K = 4096)
     implicit_jacobian: str = "dense"  # how implicit steps apply F_s, "dense" or "factored" (belief_rollout
     # doc 6; "factored" with implicit_steps = horizon forms no per-candidate n x n array: for GPUs)
+    explicit_covariance: str = "xla"  # explicit steps' covariance, "xla", "pallas" (one Triton kernel
+    # per step, GPU only) or "pallas_interpret" (that kernel interpreted, for tests); belief_rollout doc 7
 
     def __post_init__(self):
         for name in ("num_candidates", "horizon", "implicit_steps", "scan_unroll"):
@@ -104,6 +109,9 @@ class PlanConfig:
             raise ValueError(f"PlanConfig.rollout must be 'fused' or 'reference', got {self.rollout!r}")
         if self.small_solve not in SMALL_SOLVES:
             raise ValueError(f"PlanConfig.small_solve must be one of {SMALL_SOLVES}, got {self.small_solve!r}")
+        if self.explicit_covariance not in EXPLICIT_COVARIANCES:
+            raise ValueError(f"PlanConfig.explicit_covariance must be one of {EXPLICIT_COVARIANCES}, "
+                             f"got {self.explicit_covariance!r}")
         if self.implicit_jacobian not in IMPLICIT_JACOBIANS:
             raise ValueError(f"PlanConfig.implicit_jacobian must be one of {IMPLICIT_JACOBIANS}, "
                              f"got {self.implicit_jacobian!r}")
@@ -194,6 +202,7 @@ def _evaluate(params, belief, candidates, worlds, world_offset: int, config: Pla
         rollout = functools.partial(
             belief_log_sigmas, implicit_steps=config.implicit_steps, unroll=config.scan_unroll,
             small_solve=config.small_solve, implicit_jacobian=config.implicit_jacobian,
+            explicit_covariance=config.explicit_covariance,
         )
     else:
         rollout = belief_log_sigmas_reference
@@ -223,6 +232,8 @@ def _check_inputs(params, belief, config: PlanConfig, tip_position, warm_start):
             f"belief must have mean f32[{n1}] and cov f32[{n1},{n1}] (unbatched; vmap for batches), "
             f"got {belief.mean.shape} and {belief.cov.shape}"
         )
+    if config.rollout == "fused":
+        check_explicit_covariance(params, config.explicit_covariance)
     if warm_start is not None and warm_start.shape != (config.horizon, c.action_dim):
         raise ValueError(f"warm_start must be f32[{config.horizon},{c.action_dim}], got {warm_start.shape}")
     if tip_position is not None:
