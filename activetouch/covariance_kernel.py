@@ -61,16 +61,19 @@ def _contract_rows(a, b):
 
 def _kernel(p_ref, w_ref, k_ref, z_ref, s_ref, fm_ref, fp_ref, c_ref, q_ref, ht_ref, p_out, u_out):
     n = p_ref.shape[0]
+    diag = jax.lax.broadcasted_iota(jnp.int32, (n, n), 0) == jax.lax.broadcasted_iota(jnp.int32, (n, n), 1)
     w = w_ref[...]
     p = p_ref[...] - _contract_rows(w, w)
-    # F^T without its diagonal: the three kernel blocks scaled by their columns' factors
+    # F^T: diag(z) plus the three kernel blocks scaled by their columns' factors. The diagonal is
+    # folded in (not added as z * P after the product) so that P dies into the first product:
+    # 3 live n x n tiles instead of 4 (ptxas for sm_90, 8 warps: 156 instead of 1,100 bytes of
+    # register spills per thread).
     ft = k_ref[0] * s_ref[0][None, :] + k_ref[1] * s_ref[1][None, :] + k_ref[2] * s_ref[2][None, :]
-    z = z_ref[...]
-    t = jnp.dot(p, ft, preferred_element_type=p.dtype) + p * z[None, :]  # P F^T
-    out = _contract_rows(ft, t) + z[:, None] * t  # F (P F^T)
+    ft = ft + jnp.where(diag, z_ref[...][None, :], 0.0)
+    t = jnp.dot(p, ft, preferred_element_type=p.dtype)  # P F^T
+    out = _contract_rows(ft, t)  # F (P F^T)
     f_m = fm_ref[...]
     out = out + f_m[:, None] * fp_ref[...][None, :] + c_ref[...][:, None] * f_m[None, :]
-    diag = jax.lax.broadcasted_iota(jnp.int32, (n, n), 0) == jax.lax.broadcasted_iota(jnp.int32, (n, n), 1)
     out = out + jnp.where(diag, q_ref[...][None, :], 0.0)
     p_out[...] = out
     u_out[...] = jnp.dot(out, ht_ref[...], preferred_element_type=out.dtype)
