@@ -51,7 +51,9 @@ the arithmetic, which is what makes the planner fast:
    written once, and the downdate - W^T W of each update deferred into the next step's load, so
    the carried P_ss is the PREDICTED covariance with its pending factor W). "pallas_interpret"
    runs that kernel in the Pallas interpreter (any backend; for tests). The Pallas paths need the
-   learned GRU (`linearise_dynamics_factored`) and a power-of-two latent size.
+   learned GRU (`linearise_dynamics_factored`), float32, a latent size that is a power of two in
+   [16, 128] and obs_dim <= latent_dim (`covariance_kernel.check_sizes`). Tested in the
+   interpreter against the filter; on a GPU its products are TF32 by default, like XLA's.
 
 The result equals `activetouch.filter.predict`/`update` applied step by step (tested to 1e-4;
 measured 1e-7 at the paper's sizes). Differences in numerics: the n x n block is not
@@ -297,7 +299,7 @@ class _Level(NamedTuple):
 def _apply_cov(base: _Carry, levels: tuple, v: jax.Array) -> jax.Array:
     """P_ss v for the implicit covariance `levels` on top of the explicit covariance carried in
     `base` (`_base_apply`); v: f32[n, k]. Costs (4 len(levels) + 2) n^2 k flops with dense F_s
-    (3x the 4 with factored ones): no n^3 term."""
+    (3x the 4 with factored ones; + 4 n Dp k for a pending downdate): no n^3 term."""
     if not levels:
         return _base_apply(base, v)
     lv = levels[-1]
@@ -346,16 +348,20 @@ def _implicit_tail(params, eps, jitter, carry: _Carry, actions, noise: RolloutNo
     return jnp.stack(log_sigma)
 
 
-def check_explicit_covariance(params, explicit_covariance: str) -> None:
-    """ValueError unless `explicit_covariance` (EXPLICIT_COVARIANCES) can run for this model here."""
+def check_explicit_covariance(params, explicit_covariance: str, explicit_steps: int = 1) -> None:
+    """ValueError unless `explicit_covariance` (EXPLICIT_COVARIANCES) can run for this model here
+    (nothing to run, hence nothing to check beyond the name, when explicit_steps = 0)."""
     if explicit_covariance not in EXPLICIT_COVARIANCES:
         raise ValueError(f"explicit_covariance must be one of {EXPLICIT_COVARIANCES}, got {explicit_covariance!r}")
-    if explicit_covariance == "xla":
+    if explicit_covariance == "xla" or explicit_steps < 1:
         return
     if not hasattr(params, "linearise_dynamics_factored"):
         raise ValueError(f"explicit_covariance={explicit_covariance!r} needs the learned GRU model "
                          f"(linearise_dynamics_factored); {type(params).__name__} has none: use 'xla'")
-    covariance_kernel.check_sizes(params.config.latent_dim, params.config.obs_dim)
+    c = params.config
+    covariance_kernel.check_sizes(c.latent_dim, covariance_kernel.padded_size(c.obs_dim), c.dtype)
+    if c.obs_dim > c.latent_dim:
+        raise ValueError(f"the Pallas covariance kernel needs obs_dim <= latent_dim, got {c.obs_dim} > {c.latent_dim}")
     if explicit_covariance == "pallas" and jax.default_backend() != "gpu":
         raise ValueError(f"explicit_covariance='pallas' compiles a Triton kernel for a GPU; the backend here is "
                          f"{jax.default_backend()!r}: use 'xla' (or 'pallas_interpret' to test the kernel)")
@@ -387,7 +393,10 @@ def belief_log_sigmas(
     _small_solvers(small_solve)  # validates before tracing anything
     if implicit_jacobian not in IMPLICIT_JACOBIANS:
         raise ValueError(f"implicit_jacobian must be one of {IMPLICIT_JACOBIANS}, got {implicit_jacobian!r}")
-    check_explicit_covariance(params, explicit_covariance)
+    horizon = actions.shape[0]
+    r = max(1, min(int(implicit_steps), horizon))
+    head = horizon - r
+    check_explicit_covariance(params, explicit_covariance, head)
     c = params.config
     n = c.latent_dim
     eps = c.property_eps
@@ -402,13 +411,10 @@ def belief_log_sigmas(
         x_s=x0[:n],
         x_m=x0[n],
     )
-    pallas = explicit_covariance != "xla"
+    pallas = explicit_covariance != "xla" and head > 0
     if pallas:
         dp = covariance_kernel.padded_size(c.obs_dim)
         carry = carry._replace(w_down=jnp.zeros((dp, n), cov.dtype))
-    horizon = actions.shape[0]
-    r = max(1, min(int(implicit_steps), horizon))
-    head = horizon - r
     outputs = []
     if head > 0:
         if pallas:
@@ -452,7 +458,8 @@ def rollout_flops(config, horizon: int, implicit_steps: int = 1, implicit_jacobi
     Returns {"full_step", "tail", "per_candidate", "covariance_predict"} in flops; the n^3 term
     is the explicit predicted covariance F_s P F_s^T of each of the H - implicit_steps head steps.
     With implicit_jacobian="factored" an F_s product costs 6 n^2 per column (3 kernel blocks)
-    instead of 2 n^2, and the tail builds no dense F_s^T."""
+    instead of 2 n^2, and the tail builds no dense F_s^T. The same count is used for
+    explicit_covariance="pallas", whose kernel does slightly more (D padded to 16 in W^T W and U)."""
     n, d, a = config.latent_dim, config.obs_dim, config.action_dim
     h, layers = config.hidden_dim, config.n_layers
     r = max(1, min(implicit_steps, horizon))

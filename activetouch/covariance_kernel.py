@@ -18,8 +18,12 @@ Shapes (one candidate; vmap adds the grid axis over candidates): p_pred_prev f32
 w_prev f32[Dp, n] (the downdate factor, zero rows as padding), kernel f32[3, n, n] (stacked
 blocks, as stored [in, out]), z f32[n], scale f32[3, n], f_m, fp, c, q_var f32[n],
 h_t f32[n, Dp] (H^T, zero columns as padding). n and Dp must be powers of two >= 16 (Triton
-block shapes); `pad_rows` pads D up to Dp. Matrix products use the TF32 tensor cores (Triton's
-default for float32, as XLA's default precision on the GPU).
+block shapes) and n <= 128 (shared memory), float32 only (`check_sizes`); `pad_rows` pads D up
+to Dp. The products follow `jax.default_matmul_precision` at trace time like XLA's: by default
+TF32 tensor cores, IEEE float32 under "highest" (the training loop's setting).
+
+The Pallas Triton backend is deprecated in jax 0.12 (it warns; Mosaic GPU is its successor); it
+is what jax 0.11.2, the GPU host's version, and 0.12.1 both lower identically.
 
 `interpret=True` runs the same kernel in the Pallas interpreter (any backend, slow): the tests
 compare it with the XLA step on the CPU.
@@ -46,12 +50,17 @@ def pad_rows(x: jax.Array, rows: int) -> jax.Array:
     return jnp.pad(x, [(0, rows - x.shape[0])] + [(0, 0)] * (x.ndim - 1))
 
 
-def check_sizes(n: int, d: int) -> None:
-    """ValueError unless the kernel supports latent n and observation d (before any tracing)."""
-    if n < 16 or n & (n - 1):
-        raise ValueError(f"the Pallas covariance kernel needs latent_dim a power of two >= 16, got {n}")
+MAX_LATENT = 128  # three f32 n x n tiles on chip: n = 128 uses 128 KB of shared memory (H100: 227 KB)
+
+
+def check_sizes(n: int, d: int, dtype) -> None:
+    """ValueError unless the kernel supports latent n, observation d and dtype (before tracing)."""
+    if n < 16 or n > MAX_LATENT or n & (n - 1):
+        raise ValueError(f"the Pallas covariance kernel needs latent_dim a power of two in [16, {MAX_LATENT}], got {n}")
     if d > n:
         raise ValueError(f"the Pallas covariance kernel needs obs_dim <= latent_dim, got {d} > {n}")
+    if jnp.dtype(dtype) != jnp.float32:
+        raise ValueError(f"the Pallas covariance kernel needs float32, got {jnp.dtype(dtype).name}")
 
 
 def _contract_rows(a, b):
@@ -65,9 +74,10 @@ def _kernel(p_ref, w_ref, k_ref, z_ref, s_ref, fm_ref, fp_ref, c_ref, q_ref, ht_
     w = w_ref[...]
     p = p_ref[...] - _contract_rows(w, w)
     # F^T: diag(z) plus the three kernel blocks scaled by their columns' factors. The diagonal is
-    # folded in (not added as z * P after the product) so that P dies into the first product:
-    # 3 live n x n tiles instead of 4 (ptxas for sm_90, 8 warps: 156 instead of 1,100 bytes of
-    # register spills per thread).
+    # folded in (not added as z * P after the product) so that P dies into the first product: 3 live
+    # n x n tiles instead of 4. This kernel's Triton module compiled by Triton 3.9 for sm_90 at 8
+    # warps: 255 registers, no spills, 128 KB shared memory (experiments/kernel_registers.py); the
+    # same kernel written in Triton with the diagonal added after the product spilled 1.1 KB/thread.
     ft = k_ref[0] * s_ref[0][None, :] + k_ref[1] * s_ref[1][None, :] + k_ref[2] * s_ref[2][None, :]
     ft = ft + jnp.where(diag, z_ref[...][None, :], 0.0)
     t = jnp.dot(p, ft, preferred_element_type=p.dtype)  # P F^T
@@ -84,6 +94,14 @@ def covariance_step(p_pred_prev, w_prev, kernel, z, scale, f_m, fp, c, q_var, h_
     Launch settings from TRITON_PARAMS (read at trace time)."""
     n = p_pred_prev.shape[0]
     dp = h_t.shape[1]
+    check_sizes(n, dp, p_pred_prev.dtype)
+    expected = {"w_prev": (dp, n), "kernel": (3, n, n), "z": (n,), "scale": (3, n), "f_m": (n,), "fp": (n,),
+                "c": (n,), "q_var": (n,), "h_t": (n, dp)}
+    for (name, shape), x in zip(expected.items(), (w_prev, kernel, z, scale, f_m, fp, c, q_var, h_t)):
+        if x.shape != shape or x.dtype != p_pred_prev.dtype:
+            raise ValueError(f"covariance_step: {name} must be {p_pred_prev.dtype}{list(shape)}, got {x.dtype}{list(x.shape)}")
+    if dp != padded_size(dp):
+        raise ValueError(f"covariance_step: the padded observation size must be a power of two >= 16, got {dp}")
     params = None
     if not interpret:
         from jax.experimental.pallas import triton as plgpu

@@ -112,6 +112,9 @@ class PlanConfig:
         if self.explicit_covariance not in EXPLICIT_COVARIANCES:
             raise ValueError(f"PlanConfig.explicit_covariance must be one of {EXPLICIT_COVARIANCES}, "
                              f"got {self.explicit_covariance!r}")
+        if self.explicit_covariance != "xla" and self.rollout != "fused":
+            raise ValueError(f"PlanConfig.explicit_covariance={self.explicit_covariance!r} needs rollout='fused' "
+                             f"(the reference rollout is filter.predict/update), got rollout={self.rollout!r}")
         if self.implicit_jacobian not in IMPLICIT_JACOBIANS:
             raise ValueError(f"PlanConfig.implicit_jacobian must be one of {IMPLICIT_JACOBIANS}, "
                              f"got {self.implicit_jacobian!r}")
@@ -233,7 +236,8 @@ def _check_inputs(params, belief, config: PlanConfig, tip_position, warm_start):
             f"got {belief.mean.shape} and {belief.cov.shape}"
         )
     if config.rollout == "fused":
-        check_explicit_covariance(params, config.explicit_covariance)
+        check_explicit_covariance(params, config.explicit_covariance,
+                                  config.horizon - max(1, min(config.implicit_steps, config.horizon)))
     if warm_start is not None and warm_start.shape != (config.horizon, c.action_dim):
         raise ValueError(f"warm_start must be f32[{config.horizon},{c.action_dim}], got {warm_start.shape}")
     if tip_position is not None:

@@ -19,12 +19,12 @@ import subprocess
 def dump_ttir(path: str) -> None:
     import jax
     import jax.numpy as jnp
-    from jax._src import gpu_info
     from jax._src.pallas.triton import pallas_call_registration as registration
 
     from activetouch import covariance_kernel as ck
 
-    registration.gpu_info_lib.get_gpu_info = lambda: gpu_info.get_gpu_info_from_version(gpu_info.GpuVersion.H100)
+    gpu_info = registration.gpu_info_lib
+    gpu_info.get_gpu_info = lambda: gpu_info.get_gpu_info_from_version(gpu_info.GpuVersion.H100)
     lower = registration.lowering.lower_jaxpr_to_triton_module
 
     def keep(*args, **kwargs):
