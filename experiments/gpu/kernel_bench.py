@@ -136,13 +136,17 @@ def bench_plans(ks, variants, repeats=7):
 
 def main():
     quick = "--quick" in sys.argv
-    settings = [(8, 1)] if quick else [(4, 1), (8, 1), (16, 1), (8, 2)]
+    # 8 warps first: the only setting without register spills offline (experiments/kernel_registers.py)
+    settings = [(8, 1), (4, 1)] if quick else [(8, 1), (4, 1), (16, 1), (8, 2)]
     best = bench_step(4096, settings)
     if best is None:
         print("no kernel launch setting compiled and agreed with XLA; skipping the plans", flush=True)
         return
-    bench_plans([4096], [("xla", 3), ("pallas", 3), ("pallas", 2), ("pallas", 1)])
-    if not quick:
+    if quick:
+        bench_plans([4096], [("xla", 3), ("pallas", 2), ("pallas", 1)])
+        bench_plans([16384], [("pallas", 1)], repeats=5)
+    else:
+        bench_plans([4096], [("xla", 3), ("pallas", 3), ("pallas", 2), ("pallas", 1)])
         bench_plans([16384], [("pallas", 2)], repeats=5)
 
 
