@@ -22,8 +22,8 @@ block shapes) and n <= 128 (shared memory), float32 only (`check_sizes`); `pad_r
 to Dp. The products follow `jax.default_matmul_precision` at trace time like XLA's: by default
 TF32 tensor cores, IEEE float32 under "highest" (the training loop's setting).
 
-The Pallas Triton backend is deprecated in jax 0.12 (it warns; Mosaic GPU is its successor); it
-is what jax 0.11.2, the GPU host's version, and 0.12.1 both lower identically.
+The Pallas Triton backend is deprecated in jax 0.12 (it warns; Mosaic GPU is its successor);
+jax 0.11.2 (the GPU host's) and 0.12.1 lower this kernel to identical Triton modules.
 
 `interpret=True` runs the same kernel in the Pallas interpreter (any backend, slow): the tests
 compare it with the XLA step on the CPU.
