@@ -212,8 +212,17 @@ def _linearise_dynamics_op(params, s, m, a, implicit_jacobian: str):
     return s_next, _DenseJacobian(ft), f_m, q_std
 
 
-def _full_step(params, eps, jitter, carry: _Carry, inputs, small_solve: str = "unrolled"):
+def _measurement(small_solve: str, jitter, h_s, u_mat, c, r_std, innovation):
+    """The update's whitened factors from U = P'_ss H_s^T f32[n, D] and c = P'_sm f32[n]:
+    (W = L^-1 U^T f32[D, n], w = L^-1 H_s c f32[D], e = L^-1 innovation f32[D]), where
+    L L^T = S = H_s U + diag(r_std^2 + jitter); then P_ss -= W^T W, p -= W^T w, q -= w.w and the
+    mean moves by (W^T e, w.e)."""
     cholesky, solve_lower = _small_solvers(small_solve)
+    chol = cholesky(_sym(h_s @ u_mat + jnp.diag(r_std * r_std + jitter)))
+    return solve_lower(chol, u_mat.T), solve_lower(chol, h_s @ c), solve_lower(chol, innovation)
+
+
+def _full_step(params, eps, jitter, carry: _Carry, inputs, small_solve: str = "unrolled"):
     a, w, v = inputs
     x_s, x_m, obs = _world_step(params, eps, carry.x_s, carry.x_m, a, w, v)
 
@@ -227,12 +236,7 @@ def _full_step(params, eps, jitter, carry: _Carry, inputs, small_solve: str = "u
     # EKF update with H = [H_s, 0]
     o_bar, h_s, r_std = params.linearise_observation(s_bar)
     u_mat = p_ss @ h_s.T  # [n, D]
-    u_vec = h_s @ c  # [D]
-    s_mat = h_s @ u_mat + jnp.diag(r_std * r_std + jitter)
-    chol = cholesky(_sym(s_mat))
-    w_mat = solve_lower(chol, u_mat.T)  # [D, n]
-    w_vec = solve_lower(chol, u_vec)  # [D]
-    e = solve_lower(chol, obs - o_bar)  # [D]
+    w_mat, w_vec, e = _measurement(small_solve, jitter, h_s, u_mat, c, r_std, obs - o_bar)
     new = _Carry(
         mu_s=s_bar + e @ w_mat,
         mu_m=carry.mu_m + w_vec @ e,
@@ -249,7 +253,6 @@ def _full_step_pallas(params, eps, jitter, carry: _Carry, inputs, small_solve: s
     """`_full_step` with the covariance predict (and U = P'_ss H_s^T) in one Pallas kernel per
     candidate (module doc 7). carry.p_ss is the previous PREDICTED covariance, carry.w_down its
     pending downdate; returns the same log sigma as `_full_step`."""
-    cholesky, solve_lower = _small_solvers(small_solve)
     a, w, v = inputs
     x_s, x_m, obs = _world_step(params, eps, carry.x_s, carry.x_m, a, w, v)
     s_bar, f_s, f_m, q_std = params.linearise_dynamics_factored(carry.mu_s, carry.mu_m, a)
@@ -257,19 +260,13 @@ def _full_step_pallas(params, eps, jitter, carry: _Carry, inputs, small_solve: s
     c = fp + f_m * carry.p_mm
     p_mm = carry.p_mm + eps * eps
     o_bar, h_s, r_std = params.linearise_observation(s_bar)
-    n, d = carry.p_ss.shape[0], h_s.shape[0]
+    d = h_s.shape[0]
     dp = carry.w_down.shape[0]
-    blocks = f_s.kernel.reshape(n, 3, n).transpose(1, 0, 2)  # [3, n, n]: shared by all candidates
     p_pred, u_pad = covariance_kernel.covariance_step(
-        carry.p_ss, carry.w_down, blocks, f_s.diag, f_s.scale.reshape(3, n), f_m, fp, c, q_std * q_std,
+        carry.p_ss, carry.w_down, f_s.kernel, f_s.diag, f_s.scale, f_m, fp, c, q_std * q_std,
         covariance_kernel.pad_rows(h_s, dp).T, interpret=interpret)
     u_mat = u_pad[:, :d]  # P'_ss H_s^T, [n, D]
-    u_vec = h_s @ c
-    s_mat = h_s @ u_mat + jnp.diag(r_std * r_std + jitter)
-    chol = cholesky(_sym(s_mat))
-    w_mat = solve_lower(chol, u_mat.T)  # [D, n]
-    w_vec = solve_lower(chol, u_vec)
-    e = solve_lower(chol, obs - o_bar)
+    w_mat, w_vec, e = _measurement(small_solve, jitter, h_s, u_mat, c, r_std, obs - o_bar)
     new = _Carry(
         mu_s=s_bar + e @ w_mat,
         mu_m=carry.mu_m + w_vec @ e,
@@ -348,6 +345,12 @@ def _implicit_tail(params, eps, jitter, carry: _Carry, actions, noise: RolloutNo
     return jnp.stack(log_sigma)
 
 
+def implicit_step_count(horizon: int, implicit_steps: int) -> int:
+    """How many of the `horizon` steps `belief_log_sigmas` runs implicitly: implicit_steps clipped
+    to [1, horizon] (the last step is always implicit); the other horizon - r steps are explicit."""
+    return max(1, min(int(implicit_steps), horizon))
+
+
 def check_explicit_covariance(params, explicit_covariance: str, explicit_steps: int = 1) -> None:
     """ValueError unless `explicit_covariance` (EXPLICIT_COVARIANCES) can run for this model here
     (nothing to run, hence nothing to check beyond the name, when explicit_steps = 0)."""
@@ -359,9 +362,7 @@ def check_explicit_covariance(params, explicit_covariance: str, explicit_steps: 
         raise ValueError(f"explicit_covariance={explicit_covariance!r} needs the learned GRU model "
                          f"(linearise_dynamics_factored); {type(params).__name__} has none: use 'xla'")
     c = params.config
-    covariance_kernel.check_sizes(c.latent_dim, covariance_kernel.padded_size(c.obs_dim), c.dtype)
-    if c.obs_dim > c.latent_dim:
-        raise ValueError(f"the Pallas covariance kernel needs obs_dim <= latent_dim, got {c.obs_dim} > {c.latent_dim}")
+    covariance_kernel.check_sizes(c.latent_dim, c.obs_dim, c.dtype)
     if explicit_covariance == "pallas" and jax.default_backend() != "gpu":
         raise ValueError(f"explicit_covariance='pallas' compiles a Triton kernel for a GPU; the backend here is "
                          f"{jax.default_backend()!r}: use 'xla' (or 'pallas_interpret' to test the kernel)")
@@ -394,7 +395,7 @@ def belief_log_sigmas(
     if implicit_jacobian not in IMPLICIT_JACOBIANS:
         raise ValueError(f"implicit_jacobian must be one of {IMPLICIT_JACOBIANS}, got {implicit_jacobian!r}")
     horizon = actions.shape[0]
-    r = max(1, min(int(implicit_steps), horizon))
+    r = implicit_step_count(horizon, implicit_steps)
     head = horizon - r
     check_explicit_covariance(params, explicit_covariance, head)
     c = params.config
@@ -462,7 +463,7 @@ def rollout_flops(config, horizon: int, implicit_steps: int = 1, implicit_jacobi
     explicit_covariance="pallas", whose kernel does slightly more (D padded to 16 in W^T W and U)."""
     n, d, a = config.latent_dim, config.obs_dim, config.action_dim
     h, layers = config.hidden_dim, config.n_layers
-    r = max(1, min(implicit_steps, horizon))
+    r = implicit_step_count(horizon, implicit_steps)
 
     def mlp(inp, out):
         return 2 * inp * h + (layers - 1) * 2 * h * h + 2 * h * out

@@ -15,8 +15,8 @@ about ten times (F^T built, two GEMMs, the outer products, U, the downdate), whi
 the explicit steps on a GPU.
 
 Shapes (one candidate; vmap adds the grid axis over candidates): p_pred_prev f32[n, n],
-w_prev f32[Dp, n] (the downdate factor, zero rows as padding), kernel f32[3, n, n] (stacked
-blocks, as stored [in, out]), z f32[n], scale f32[3, n], f_m, fp, c, q_var f32[n],
+w_prev f32[Dp, n] (the downdate factor, zero rows as padding), kernel f32[n, 3n] and scale
+f32[3n] as `models.GRUStateJacobian` holds them (kernel [in, out]), z f32[n], f_m, fp, c, q_var f32[n],
 h_t f32[n, Dp] (H^T, zero columns as padding). n and Dp must be powers of two >= 16 (Triton
 block shapes) and n <= 128 (shared memory), float32 only (`check_sizes`); `pad_rows` pads D up
 to Dp. The products follow `jax.default_matmul_precision` at trace time like XLA's: by default
@@ -54,10 +54,11 @@ MAX_LATENT = 128  # three f32 n x n tiles on chip: n = 128 uses 128 KB of shared
 
 
 def check_sizes(n: int, d: int, dtype) -> None:
-    """ValueError unless the kernel supports latent n, observation d and dtype (before tracing)."""
+    """ValueError unless the kernel supports latent n, observation d (before or after padding) and
+    dtype; called before tracing."""
     if n < 16 or n > MAX_LATENT or n & (n - 1):
         raise ValueError(f"the Pallas covariance kernel needs latent_dim a power of two in [16, {MAX_LATENT}], got {n}")
-    if d > n:
+    if padded_size(d) > n:
         raise ValueError(f"the Pallas covariance kernel needs obs_dim <= latent_dim, got {d} > {n}")
     if jnp.dtype(dtype) != jnp.float32:
         raise ValueError(f"the Pallas covariance kernel needs float32, got {jnp.dtype(dtype).name}")
@@ -78,8 +79,9 @@ def _kernel(p_ref, w_ref, k_ref, z_ref, s_ref, fm_ref, fp_ref, c_ref, q_ref, ht_
     # n x n tiles instead of 4. This kernel's Triton module compiled by Triton 3.9 for sm_90 at 8
     # warps: 255 registers, no spills, 128 KB shared memory (experiments/kernel_registers.py); the
     # same kernel written in Triton with the diagonal added after the product spilled 1.1 KB/thread.
-    ft = k_ref[0] * s_ref[0][None, :] + k_ref[1] * s_ref[1][None, :] + k_ref[2] * s_ref[2][None, :]
-    ft = ft + jnp.where(diag, z_ref[...][None, :], 0.0)
+    ft = jnp.where(diag, z_ref[...][None, :], 0.0)
+    for g in range(3):  # gate blocks z, r, c: static column slices of the stored [n, 3n] kernel
+        ft = ft + k_ref[:, g * n : (g + 1) * n] * s_ref[g * n : (g + 1) * n][None, :]
     t = jnp.dot(p, ft, preferred_element_type=p.dtype)  # P F^T
     out = _contract_rows(ft, t)  # F (P F^T)
     f_m = fm_ref[...]
@@ -95,7 +97,7 @@ def covariance_step(p_pred_prev, w_prev, kernel, z, scale, f_m, fp, c, q_var, h_
     n = p_pred_prev.shape[0]
     dp = h_t.shape[1]
     check_sizes(n, dp, p_pred_prev.dtype)
-    expected = {"w_prev": (dp, n), "kernel": (3, n, n), "z": (n,), "scale": (3, n), "f_m": (n,), "fp": (n,),
+    expected = {"w_prev": (dp, n), "kernel": (n, 3 * n), "z": (n,), "scale": (3 * n,), "f_m": (n,), "fp": (n,),
                 "c": (n,), "q_var": (n,), "h_t": (n, dp)}
     for (name, shape), x in zip(expected.items(), (w_prev, kernel, z, scale, f_m, fp, c, q_var, h_t)):
         if x.shape != shape or x.dtype != p_pred_prev.dtype:

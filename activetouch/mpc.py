@@ -49,6 +49,7 @@ from activetouch.belief_rollout import (
     belief_log_sigmas,
     belief_log_sigmas_reference,
     check_explicit_covariance,
+    implicit_step_count,
     sample_states,
 )
 
@@ -237,7 +238,7 @@ def _check_inputs(params, belief, config: PlanConfig, tip_position, warm_start):
         )
     if config.rollout == "fused":
         check_explicit_covariance(params, config.explicit_covariance,
-                                  config.horizon - max(1, min(config.implicit_steps, config.horizon)))
+                                  config.horizon - implicit_step_count(config.horizon, config.implicit_steps))
     if warm_start is not None and warm_start.shape != (config.horizon, c.action_dim):
         raise ValueError(f"warm_start must be f32[{config.horizon},{c.action_dim}], got {warm_start.shape}")
     if tip_position is not None:

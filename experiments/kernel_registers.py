@@ -36,7 +36,7 @@ def dump_ttir(path: str) -> None:
     registration.lowering.lower_jaxpr_to_triton_module = keep
     n, dp = 128, ck.padded_size(13)
     z = jnp.zeros
-    args = (z((4, n, n)), z((4, dp, n)), z((3, n, n)), z((4, n)), z((4, 3, n)), z((4, n)), z((4, n)), z((4, n)),
+    args = (z((4, n, n)), z((4, dp, n)), z((n, 3 * n)), z((4, n)), z((4, 3 * n)), z((4, n)), z((4, n)), z((4, n)),
             z((4, n)), z((4, n, dp)))
     step = jax.jit(jax.vmap(ck.covariance_step, in_axes=(0, 0, None, 0, 0, 0, 0, 0, 0, 0)))
     jax.export.export(step, platforms=["cuda"], disabled_checks=[

@@ -42,9 +42,8 @@ def _xla_step(kernel, p_prev, w, z, scale, f_m, fp, c, q_var, h):
 
 
 def _kernel_step(kernel, p_prev, w, z, scale, f_m, fp, c, q_var, h, interpret=True):
-    n, dp = z.shape[0], ck.padded_size(h.shape[0])
-    blocks = kernel.reshape(n, 3, n).transpose(1, 0, 2)
-    return ck.covariance_step(p_prev, ck.pad_rows(w, dp), blocks, z, scale.reshape(3, n), f_m, fp, c, q_var,
+    dp = ck.padded_size(h.shape[0])
+    return ck.covariance_step(p_prev, ck.pad_rows(w, dp), kernel, z, scale, f_m, fp, c, q_var,
                               ck.pad_rows(h, dp).T, interpret=interpret)
 
 

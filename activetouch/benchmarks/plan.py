@@ -93,7 +93,7 @@ def _xla_flops_per_plan(params, belief, k: int, horizon: int, implicit_steps: in
 
     c = params.config
     n = c.latent_dim
-    r = max(1, min(implicit_steps, horizon))
+    r = br.implicit_step_count(horizon, implicit_steps)
     carry = br._Carry(
         mu_s=belief.mean[:n], mu_m=belief.mean[n], p_ss=belief.cov[:n, :n], p_sm=belief.cov[:n, n],
         p_mm=belief.cov[n, n], x_s=belief.mean[:n], x_m=belief.mean[n],

@@ -63,10 +63,10 @@ def xla_step(kernel, p_prev, w, z, scale, f_m, fp, c, q_var, h):
 
 
 def kernel_step(kernel, p_prev, w, z, scale, f_m, fp, c, q_var, h):
-    n, d = z.shape[0], h.shape[0]
+    d = h.shape[0]
     dp = ck.padded_size(d)
-    out, u = ck.covariance_step(p_prev, ck.pad_rows(w, dp), kernel.reshape(n, 3, n).transpose(1, 0, 2), z,
-                                scale.reshape(3, n), f_m, fp, c, q_var, ck.pad_rows(h, dp).T)
+    out, u = ck.covariance_step(p_prev, ck.pad_rows(w, dp), kernel, z, scale, f_m, fp, c, q_var,
+                                ck.pad_rows(h, dp).T)
     return out, u[:, :d]
 
 
