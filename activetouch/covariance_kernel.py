@@ -10,8 +10,8 @@ kernel blocks K_g f32[n, n], g = z, r, c; per-candidate z f32[n], s f32[3n], see
 
 and returns (P', U). The n x n covariance is read once and written once per step; F is built
 on chip from the shared kernel blocks (no per-candidate F in memory), and the previous step's
-rank-D downdate is folded into the load. In XLA the same step reads and writes [K, n, n] arrays
-about ten times (F^T built, two GEMMs, the outer products, U, the downdate), which is what bounds
+rank-D downdate is folded into the load. In XLA the same step reads or writes [K, n, n] arrays
+about 13 times (F^T built, two GEMMs, the outer products, U, the downdate), which is what bounds
 the explicit steps on a GPU.
 
 Shapes (one candidate; vmap adds the grid axis over candidates): p_pred_prev f32[n, n],
