@@ -45,15 +45,6 @@ the arithmetic, which is what makes the planner fast:
    rollout forms no per-candidate n x n array at all: the only n x n matrix is the current
    belief's covariance, shared by every candidate. That trades the memory traffic of [K, n, n]
    arrays (what bounds the explicit steps on a GPU) for (2 j) shared-weight GEMMs at depth j.
-7. How the explicit steps propagate the covariance is selectable, `explicit_covariance=`: "xla"
-   (the block formulas above as XLA ops) or "pallas" (`covariance_kernel.covariance_step`, one
-   Triton kernel per step on a GPU: F_s built on chip from the shared GRU kernels, P_ss read and
-   written once, and the downdate - W^T W of each update deferred into the next step's load, so
-   the carried P_ss is the PREDICTED covariance with its pending factor W). "pallas_interpret"
-   runs that kernel in the Pallas interpreter (any backend; for tests). The Pallas paths need the
-   learned GRU (`linearise_dynamics_factored`), float32, a latent size that is a power of two in
-   [16, 128] and obs_dim <= latent_dim (`covariance_kernel.check_sizes`). Tested in the
-   interpreter against the filter; on a GPU its products are TF32 by default, like XLA's.
 
 The result equals `activetouch.filter.predict`/`update` applied step by step (tested to 1e-4;
 measured 1e-7 at the paper's sizes). Differences in numerics: the n x n block is not
@@ -70,11 +61,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import solve_triangular
 
-from activetouch import covariance_kernel
-
 SMALL_SOLVES = ("lapack", "unrolled")
 IMPLICIT_JACOBIANS = ("dense", "factored")
-EXPLICIT_COVARIANCES = ("xla", "pallas", "pallas_interpret")
 
 
 class RolloutNoise(NamedTuple):
@@ -150,16 +138,6 @@ class _Carry(NamedTuple):
     p_mm: jax.Array  # f32[]
     x_s: jax.Array  # f32[n] simulated world state
     x_m: jax.Array  # f32[] simulated world property
-    w_down: jax.Array | None = None  # f32[Dp, n]: explicit_covariance "pallas*" only, where the
-    # covariance is p_ss - w_down^T w_down (the last update's downdate, applied by the next step)
-
-
-def _base_apply(carry: _Carry, v: jax.Array) -> jax.Array:
-    """P_ss v for the carried explicit covariance (with its pending downdate, if any)."""
-    out = carry.p_ss @ v
-    if carry.w_down is not None:
-        out = out - carry.w_down.T @ (carry.w_down @ v)
-    return out
 
 
 def _world_step(params, eps, x_s, x_m, a, w, v):
@@ -249,37 +227,6 @@ def _full_step(params, eps, jitter, carry: _Carry, inputs, small_solve: str = "u
     return new, 0.5 * jnp.log(new.p_mm)
 
 
-def _full_step_pallas(params, eps, jitter, carry: _Carry, inputs, small_solve: str, interpret: bool):
-    """`_full_step` with the covariance predict (and U = P'_ss H_s^T) in one Pallas kernel per
-    candidate (module doc 7). carry.p_ss is the previous PREDICTED covariance, carry.w_down its
-    pending downdate; returns the same log sigma as `_full_step`."""
-    a, w, v = inputs
-    x_s, x_m, obs = _world_step(params, eps, carry.x_s, carry.x_m, a, w, v)
-    s_bar, f_s, f_m, q_std = params.linearise_dynamics_factored(carry.mu_s, carry.mu_m, a)
-    fp = f_s.apply(carry.p_sm)  # F_s p
-    c = fp + f_m * carry.p_mm
-    p_mm = carry.p_mm + eps * eps
-    o_bar, h_s, r_std = params.linearise_observation(s_bar)
-    d = h_s.shape[0]
-    dp = carry.w_down.shape[0]
-    p_pred, u_pad = covariance_kernel.covariance_step(
-        carry.p_ss, carry.w_down, f_s.kernel, f_s.diag, f_s.scale, f_m, fp, c, q_std * q_std,
-        covariance_kernel.pad_rows(h_s, dp).T, interpret=interpret)
-    u_mat = u_pad[:, :d]  # P'_ss H_s^T, [n, D]
-    w_mat, w_vec, e = _measurement(small_solve, jitter, h_s, u_mat, c, r_std, obs - o_bar)
-    new = _Carry(
-        mu_s=s_bar + e @ w_mat,
-        mu_m=carry.mu_m + w_vec @ e,
-        p_ss=p_pred,
-        p_sm=c - w_vec @ w_mat,
-        p_mm=p_mm - w_vec @ w_vec,
-        x_s=x_s,
-        x_m=x_m,
-        w_down=covariance_kernel.pad_rows(w_mat, dp),
-    )
-    return new, 0.5 * jnp.log(new.p_mm)
-
-
 class _Level(NamedTuple):
     """One implicit covariance step: P_k = F_s P_{k-1} F_s^T + F_m fp^T + c F_m^T + diag(q_var)
     - W^T W, with f_s the operator F_s (`_DenseJacobian` or `models.GRUStateJacobian`), f_m,
@@ -293,14 +240,14 @@ class _Level(NamedTuple):
     w_mat: jax.Array | None
 
 
-def _apply_cov(base: _Carry, levels: tuple, v: jax.Array) -> jax.Array:
-    """P_ss v for the implicit covariance `levels` on top of the explicit covariance carried in
-    `base` (`_base_apply`); v: f32[n, k]. Costs (4 len(levels) + 2) n^2 k flops with dense F_s
-    (3x the 4 with factored ones; + 4 n Dp k for a pending downdate): no n^3 term."""
+def _apply_cov(p_explicit: jax.Array, levels: tuple, v: jax.Array) -> jax.Array:
+    """P_ss v for the implicit covariance `levels` on top of the explicit p_explicit f32[n,n];
+    v: f32[n, k]. Costs (4 len(levels) + 2) n^2 k flops with dense F_s (3x the 4 with factored
+    ones): no n^3 term."""
     if not levels:
-        return _base_apply(base, v)
+        return p_explicit @ v
     lv = levels[-1]
-    out = lv.f_s.apply(_apply_cov(base, levels[:-1], lv.f_s.transpose_apply(v)))
+    out = lv.f_s.apply(_apply_cov(p_explicit, levels[:-1], lv.f_s.transpose_apply(v)))
     out = out + jnp.outer(lv.f_m, lv.fp @ v) + jnp.outer(lv.c, lv.f_m @ v) + lv.q_var[:, None] * v
     if lv.w_mat is not None:
         out = out - lv.w_mat.T @ (lv.w_mat @ v)
@@ -328,7 +275,7 @@ def _implicit_tail(params, eps, jitter, carry: _Carry, actions, noise: RolloutNo
         c = fp + f_m * p_mm
         pending = _Level(f_s=f_s, f_m=f_m, fp=fp, c=c, q_var=q_std * q_std, w_mat=None)
         o_bar, h_s, r_std = params.linearise_observation(s_bar)
-        u_mat = _apply_cov(carry, levels + (pending,), h_s.T)  # P'_ss H^T, [n, D]
+        u_mat = _apply_cov(carry.p_ss, levels + (pending,), h_s.T)  # P'_ss H^T, [n, D]
         u_vec = h_s @ c
         s_mat = h_s @ u_mat + jnp.diag(r_std * r_std + jitter)
         chol = cholesky(_sym(s_mat))
@@ -351,23 +298,6 @@ def implicit_step_count(horizon: int, implicit_steps: int) -> int:
     return max(1, min(int(implicit_steps), horizon))
 
 
-def check_explicit_covariance(params, explicit_covariance: str, explicit_steps: int = 1) -> None:
-    """ValueError unless `explicit_covariance` (EXPLICIT_COVARIANCES) can run for this model here
-    (nothing to run, hence nothing to check beyond the name, when explicit_steps = 0)."""
-    if explicit_covariance not in EXPLICIT_COVARIANCES:
-        raise ValueError(f"explicit_covariance must be one of {EXPLICIT_COVARIANCES}, got {explicit_covariance!r}")
-    if explicit_covariance == "xla" or explicit_steps < 1:
-        return
-    if not hasattr(params, "linearise_dynamics_factored"):
-        raise ValueError(f"explicit_covariance={explicit_covariance!r} needs the learned GRU model "
-                         f"(linearise_dynamics_factored); {type(params).__name__} has none: use 'xla'")
-    c = params.config
-    covariance_kernel.check_sizes(c.latent_dim, c.obs_dim, c.dtype)
-    if explicit_covariance == "pallas" and jax.default_backend() != "gpu":
-        raise ValueError(f"explicit_covariance='pallas' compiles a Triton kernel for a GPU; the backend here is "
-                         f"{jax.default_backend()!r}: use 'xla' (or 'pallas_interpret' to test the kernel)")
-
-
 def belief_log_sigmas(
     params,
     belief,
@@ -378,7 +308,6 @@ def belief_log_sigmas(
     implicit_steps: int = 1,
     small_solve: str = "unrolled",
     implicit_jacobian: str = "dense",
-    explicit_covariance: str = "xla",
 ) -> jax.Array:
     """log sigma^m_t (normalised units) for t = 1..H of the simulated belief: f32[H].
 
@@ -387,9 +316,7 @@ def belief_log_sigmas(
     to `lax.scan` over the explicit steps; implicit_steps: how many final steps (1..H) use the
     implicit covariance (`_implicit_tail`; fewer flops, narrower matrix products); small_solve:
     how the D x D innovation covariance is factored and solved, one of SMALL_SOLVES (module doc 5);
-    implicit_jacobian: how the implicit steps apply F_s, one of IMPLICIT_JACOBIANS (module doc 6);
-    explicit_covariance: how the explicit steps propagate P_ss, one of EXPLICIT_COVARIANCES
-    (module doc 7).
+    implicit_jacobian: how the implicit steps apply F_s, one of IMPLICIT_JACOBIANS (module doc 6).
     """
     _small_solvers(small_solve)  # validates before tracing anything
     if implicit_jacobian not in IMPLICIT_JACOBIANS:
@@ -397,7 +324,6 @@ def belief_log_sigmas(
     horizon = actions.shape[0]
     r = implicit_step_count(horizon, implicit_steps)
     head = horizon - r
-    check_explicit_covariance(params, explicit_covariance, head)
     c = params.config
     n = c.latent_dim
     eps = c.property_eps
@@ -412,17 +338,9 @@ def belief_log_sigmas(
         x_s=x0[:n],
         x_m=x0[n],
     )
-    pallas = explicit_covariance != "xla" and head > 0
-    if pallas:
-        dp = covariance_kernel.padded_size(c.obs_dim)
-        carry = carry._replace(w_down=jnp.zeros((dp, n), cov.dtype))
     outputs = []
     if head > 0:
-        if pallas:
-            interpret = explicit_covariance == "pallas_interpret"
-            step = lambda cr, inp: _full_step_pallas(params, eps, jitter, cr, inp, small_solve, interpret)  # noqa: E731
-        else:
-            step = lambda cr, inp: _full_step(params, eps, jitter, cr, inp, small_solve)  # noqa: E731
+        step = lambda cr, inp: _full_step(params, eps, jitter, cr, inp, small_solve)  # noqa: E731
         carry, log_sigma_head = jax.lax.scan(
             step, carry, (actions[:head], noise.process[:head], noise.obs[:head]), unroll=unroll
         )
@@ -459,8 +377,7 @@ def rollout_flops(config, horizon: int, implicit_steps: int = 1, implicit_jacobi
     Returns {"full_step", "tail", "per_candidate", "covariance_predict"} in flops; the n^3 term
     is the explicit predicted covariance F_s P F_s^T of each of the H - implicit_steps head steps.
     With implicit_jacobian="factored" an F_s product costs 6 n^2 per column (3 kernel blocks)
-    instead of 2 n^2, and the tail builds no dense F_s^T. The same count is used for
-    explicit_covariance="pallas", whose kernel does slightly more (D padded to 16 in W^T W and U)."""
+    instead of 2 n^2, and the tail builds no dense F_s^T."""
     n, d, a = config.latent_dim, config.obs_dim, config.action_dim
     h, layers = config.hidden_dim, config.n_layers
     r = implicit_step_count(horizon, implicit_steps)

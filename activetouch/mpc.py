@@ -21,9 +21,8 @@ is the cheapest of all K.
 Speed: the rollout never builds a Jacobian by autodiff over the latent (analytic GRU Jacobian,
 D = 13 reverse passes for the observation model), keeps the augmented covariance in blocks, and
 skips the predicted covariance of the last `implicit_steps` steps; `small_solve` picks how the
-13 x 13 innovation covariance is factored (LAPACK-style calls or an unrolled, fusible loop), and
-`explicit_covariance="pallas"` runs each explicit covariance step as one Triton kernel on a GPU
-(`covariance_kernel`); see `belief_rollout` and `python -m activetouch bench plan`.
+13 x 13 innovation covariance is factored (LAPACK-style calls or an unrolled, fusible loop); see
+`belief_rollout` and `python -m activetouch bench plan`.
 
 Batching over environments is the caller's `jax.vmap` over (belief, key[, tip_position]); see
 `plan_batch`. `plan_jit` is `plan` jitted with the config static: it compiles once per config.
@@ -42,14 +41,11 @@ import jax
 import jax.numpy as jnp
 
 from activetouch.belief_rollout import (
-    EXPLICIT_COVARIANCES,
     IMPLICIT_JACOBIANS,
     SMALL_SOLVES,
     RolloutNoise,
     belief_log_sigmas,
     belief_log_sigmas_reference,
-    check_explicit_covariance,
-    implicit_step_count,
     sample_states,
 )
 
@@ -75,8 +71,6 @@ class PlanConfig:
     # unrolled measured 1.6x faster per plan on a 2-core CPU at K = 256, 3 % on an H100 at K = 4096)
     implicit_jacobian: str = "dense"  # how implicit steps apply F_s, "dense" or "factored" (belief_rollout
     # doc 6; "factored" with implicit_steps = horizon forms no per-candidate n x n array: for GPUs)
-    explicit_covariance: str = "xla"  # explicit steps' covariance, "xla", "pallas" (one Triton kernel
-    # per step, GPU only) or "pallas_interpret" (that kernel interpreted, for tests); belief_rollout doc 7
 
     def __post_init__(self):
         for name in ("num_candidates", "horizon", "implicit_steps", "scan_unroll"):
@@ -110,12 +104,6 @@ class PlanConfig:
             raise ValueError(f"PlanConfig.rollout must be 'fused' or 'reference', got {self.rollout!r}")
         if self.small_solve not in SMALL_SOLVES:
             raise ValueError(f"PlanConfig.small_solve must be one of {SMALL_SOLVES}, got {self.small_solve!r}")
-        if self.explicit_covariance not in EXPLICIT_COVARIANCES:
-            raise ValueError(f"PlanConfig.explicit_covariance must be one of {EXPLICIT_COVARIANCES}, "
-                             f"got {self.explicit_covariance!r}")
-        if self.explicit_covariance != "xla" and self.rollout != "fused":
-            raise ValueError(f"PlanConfig.explicit_covariance={self.explicit_covariance!r} needs rollout='fused' "
-                             f"(the reference rollout is filter.predict/update), got rollout={self.rollout!r}")
         if self.implicit_jacobian not in IMPLICIT_JACOBIANS:
             raise ValueError(f"PlanConfig.implicit_jacobian must be one of {IMPLICIT_JACOBIANS}, "
                              f"got {self.implicit_jacobian!r}")
@@ -206,7 +194,6 @@ def _evaluate(params, belief, candidates, worlds, world_offset: int, config: Pla
         rollout = functools.partial(
             belief_log_sigmas, implicit_steps=config.implicit_steps, unroll=config.scan_unroll,
             small_solve=config.small_solve, implicit_jacobian=config.implicit_jacobian,
-            explicit_covariance=config.explicit_covariance,
         )
     else:
         rollout = belief_log_sigmas_reference
@@ -236,9 +223,6 @@ def _check_inputs(params, belief, config: PlanConfig, tip_position, warm_start):
             f"belief must have mean f32[{n1}] and cov f32[{n1},{n1}] (unbatched; vmap for batches), "
             f"got {belief.mean.shape} and {belief.cov.shape}"
         )
-    if config.rollout == "fused":
-        check_explicit_covariance(params, config.explicit_covariance,
-                                  config.horizon - implicit_step_count(config.horizon, config.implicit_steps))
     if warm_start is not None and warm_start.shape != (config.horizon, c.action_dim):
         raise ValueError(f"warm_start must be f32[{config.horizon},{c.action_dim}], got {warm_start.shape}")
     if tip_position is not None:

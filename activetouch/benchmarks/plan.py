@@ -4,8 +4,7 @@ belief, the paper's sizes: latent 128 + property, obs 13, action 3, 5 x 128 MLPs
 Records (one per K): ms_per_plan (median over --repeats calls of the compiled plan, a fresh
 key each call), ms_min, compile_s, flops_per_plan (analytic count of the belief rollouts,
 `belief_rollout.rollout_flops`), xla_flops_per_plan (XLA's own cost analysis of one full step
-and the last step, combined, of the XLA formulation: a Pallas kernel is opaque to it), achieved
-GFLOP/s, device and versions.
+and the last step, combined), achieved GFLOP/s, device and versions.
 
 Extras: --realtime-ms X searches the largest K whose median plan time is <= X ms;
 --compare-optimizers runs random shooting vs warm start vs CEM at equal K (equal compute).
@@ -24,7 +23,7 @@ import numpy as np
 
 
 def add_arguments(parser) -> None:
-    from activetouch.belief_rollout import EXPLICIT_COVARIANCES, IMPLICIT_JACOBIANS, SMALL_SOLVES
+    from activetouch.belief_rollout import IMPLICIT_JACOBIANS, SMALL_SOLVES
 
     parser.add_argument("--candidates", type=int, nargs="+", default=[256], help="K values")
     parser.add_argument("--horizon", type=int, default=10)
@@ -38,9 +37,6 @@ def add_arguments(parser) -> None:
     parser.add_argument("--implicit-jacobian", choices=IMPLICIT_JACOBIANS, default=None,
                         help="how implicit steps apply F_s (default: PlanConfig's); "
                              "'factored' with --implicit-steps = --horizon forms no per-candidate n x n array")
-    parser.add_argument("--explicit-covariance", choices=EXPLICIT_COVARIANCES, default=None,
-                        help="how explicit steps propagate the covariance (default: PlanConfig's); "
-                             "'pallas' is one Triton kernel per step (GPU only)")
     parser.add_argument("--precision", choices=("default", "high", "highest"), default="default",
                         help="jax.default_matmul_precision (GPU: default = TF32 tensor cores)")
     parser.add_argument("--realtime-ms", type=float, default=0.0, help="find the largest K within this")
@@ -151,8 +147,7 @@ def _config(args, k: int):
 
     return PlanConfig(num_candidates=k, horizon=args.horizon, rollout=args.rollout,
                       implicit_steps=args.implicit_steps, scan_unroll=args.unroll,
-                      small_solve=args.small_solve, implicit_jacobian=args.implicit_jacobian,
-                      explicit_covariance=args.explicit_covariance)
+                      small_solve=args.small_solve, implicit_jacobian=args.implicit_jacobian)
 
 
 def _plan_records(args, params, belief) -> list[dict]:
@@ -165,8 +160,7 @@ def _plan_records(args, params, belief) -> list[dict]:
         config = _config(args, k)
         rec = {"benchmark": "plan", "candidates": k, "horizon": args.horizon, "rollout": args.rollout,
                "implicit_steps": config.implicit_steps, "small_solve": config.small_solve,
-               "implicit_jacobian": config.implicit_jacobian, "explicit_covariance": config.explicit_covariance,
-               "matmul_precision": args.precision}
+               "implicit_jacobian": config.implicit_jacobian, "matmul_precision": args.precision}
         rec.update(time_plan(params, belief, config, args.repeats, args.seed))
         fpp = k * flops["per_candidate"]
         rec["flops_per_plan"] = fpp
@@ -206,7 +200,6 @@ def _realtime_record(args, params, belief) -> dict:
 
     rec = {"benchmark": "plan_realtime", "budget_ms": args.realtime_ms, "horizon": args.horizon,
            "implicit_steps": args.implicit_steps, "small_solve": args.small_solve, "implicit_jacobian": args.implicit_jacobian,
-           "explicit_covariance": args.explicit_covariance,
            "largest_k": largest("ms_per_plan"),
            "largest_k_by_fastest_call": largest("ms_min"),
            "ms_by_k": {str(k): round(v["ms_per_plan"], 2) for k, v in sorted(timings.items())},
@@ -277,8 +270,6 @@ def run(args) -> list[dict]:
         args.small_solve = PlanConfig().small_solve
     if args.implicit_jacobian is None:
         args.implicit_jacobian = PlanConfig().implicit_jacobian
-    if args.explicit_covariance is None:
-        args.explicit_covariance = PlanConfig().explicit_covariance
     if args.realtime_step < 1 or args.realtime_start < args.realtime_step or args.realtime_start % args.realtime_step:
         raise ValueError(f"--realtime-start {args.realtime_start} must be a positive multiple of "
                          f"--realtime-step {args.realtime_step}")

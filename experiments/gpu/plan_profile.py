@@ -86,7 +86,7 @@ def settings(v: dict) -> dict:
     c = plan_config(v)
     return {"variant": v["name"], "candidates": c.num_candidates, "horizon": c.horizon,
             "small_solve": c.small_solve, "implicit_steps": c.implicit_steps,
-            "implicit_jacobian": c.implicit_jacobian, "explicit_covariance": c.explicit_covariance,
+            "implicit_jacobian": c.implicit_jacobian,
             "scan_unroll": c.scan_unroll, "matmul_precision": v["precision"]}
 
 
@@ -271,16 +271,12 @@ def profile_variant(emit, params, belief, v: dict, trace_root: str, untraced_ms,
 # Main
 
 
-def variants_for(quick: bool, factored: bool = False, pallas: bool = False) -> tuple[dict, int, int]:
+def variants_for(quick: bool, factored: bool = False) -> tuple[dict, int, int]:
     """(first variants by name, K, big K): the baseline and unrolled; the rest is added later.
-    factored: only the all-implicit factored-Jacobian variant (timed and traced, nothing else);
-    pallas: only the Pallas covariance kernel with 2 implicit steps and the XLA default."""
+    factored: only the all-implicit factored-Jacobian variant (timed and traced, nothing else)."""
     k = 256 if quick else 4096
     if factored:
         return {"factored_all": variant("factored_all", k, 10, implicit_steps=10, implicit_jacobian="factored")}, k, k
-    if pallas:
-        return {"pallas2": variant("pallas2", k, 10, implicit_steps=2, explicit_covariance="pallas"),
-                "default": variant("default", k, 10)}, k, k
     first = {"baseline": variant("baseline", k, 10), "unrolled": variant("unrolled", k, 10, small_solve="unrolled")}
     return first, k, (512 if quick else 16384)
 
@@ -318,8 +314,6 @@ def parse_args(argv=None):
     p.add_argument("--repeats", type=int, default=None, help="timed calls per variant (20; quick: 3)")
     p.add_argument("--factored", action="store_true",
                    help="only time and trace implicit_steps 10 with the factored Jacobian")
-    p.add_argument("--pallas", action="store_true",
-                   help="only time and trace the Pallas covariance kernel (implicit_steps 2) and the default")
     p.add_argument("--deadline-s", type=float, default=380.0, help="skip what starts after this")
     p.add_argument("--trace-dir", default=None, help="keep the traces here (default: a temp dir)")
     return p.parse_args(argv)
@@ -345,8 +339,7 @@ def main(argv=None) -> int:
         return 1
     params, belief = setup
 
-    first, k, big_k = variants_for(args.quick, args.factored, args.pallas)
-    only = args.factored or args.pallas
+    first, k, big_k = variants_for(args.quick, args.factored)
     variants, timed = dict(first), {}
 
     def run_time(name):
@@ -364,14 +357,14 @@ def main(argv=None) -> int:
             guarded(emit, f"profile:{name}", profile_variant, emit, params, belief, variants[name],
                     trace_root, untraced)
 
-    later = {} if only else (
+    later = {} if args.factored else (
         guarded(emit, "variants", later_variants, args.quick, k, faster_small_solve(timed)) or {})
     variants.update(later)
     for name in later:
         run_time(name)
 
-    best = None if only else guarded(emit, "best", best_default_precision, timed, variants)
-    big = {} if only else {"baseline": variants["baseline"]}
+    best = None if args.factored else guarded(emit, "best", best_default_precision, timed, variants)
+    big = {} if args.factored else {"baseline": variants["baseline"]}
     if best is not None and best["name"] != "baseline":
         big[best["name"]] = best
     for name, v in big.items():
