@@ -190,14 +190,11 @@ def _linearise_dynamics_op(params, s, m, a, implicit_jacobian: str):
     return s_next, _DenseJacobian(ft), f_m, q_std
 
 
-def _measurement(small_solve: str, jitter, h_s, u_mat, c, r_std, innovation):
-    """The update's whitened factors from U = P'_ss H_s^T f32[n, D] and c = P'_sm f32[n]:
-    (W = L^-1 U^T f32[D, n], w = L^-1 H_s c f32[D], e = L^-1 innovation f32[D]), where
-    L L^T = S = H_s U + diag(r_std^2 + jitter); then P_ss -= W^T W, p -= W^T w, q -= w.w and the
-    mean moves by (W^T e, w.e)."""
+def _innovation_cholesky(small_solve: str, jitter, h_s, u_mat, r_std):
+    """(L, solve_lower) for the update: L L^T = S = H_s U + diag(r_std^2 + jitter) f32[D, D],
+    with U = P'_ss H_s^T f32[n, D]; solve_lower(L, b) = L^-1 b (SMALL_SOLVES' pair)."""
     cholesky, solve_lower = _small_solvers(small_solve)
-    chol = cholesky(_sym(h_s @ u_mat + jnp.diag(r_std * r_std + jitter)))
-    return solve_lower(chol, u_mat.T), solve_lower(chol, h_s @ c), solve_lower(chol, innovation)
+    return cholesky(_sym(h_s @ u_mat + jnp.diag(r_std * r_std + jitter))), solve_lower
 
 
 def _full_step(params, eps, jitter, carry: _Carry, inputs, small_solve: str = "unrolled"):
@@ -214,7 +211,10 @@ def _full_step(params, eps, jitter, carry: _Carry, inputs, small_solve: str = "u
     # EKF update with H = [H_s, 0]
     o_bar, h_s, r_std = params.linearise_observation(s_bar)
     u_mat = p_ss @ h_s.T  # [n, D]
-    w_mat, w_vec, e = _measurement(small_solve, jitter, h_s, u_mat, c, r_std, obs - o_bar)
+    chol, solve_lower = _innovation_cholesky(small_solve, jitter, h_s, u_mat, r_std)
+    w_mat = solve_lower(chol, u_mat.T)  # [D, n]
+    w_vec = solve_lower(chol, h_s @ c)  # [D]
+    e = solve_lower(chol, obs - o_bar)  # [D]
     new = _Carry(
         mu_s=s_bar + e @ w_mat,
         mu_m=carry.mu_m + w_vec @ e,
@@ -259,7 +259,6 @@ def _implicit_tail(params, eps, jitter, carry: _Carry, actions, noise: RolloutNo
     """The last r = len(actions) steps without ever forming a predicted covariance: each step
     needs only P'_ss H^T (n x D), obtained by applying the stored steps to H^T (`_apply_cov`).
     Step j of the tail costs (4 j + 2) n^2 D covariance flops instead of 4 n^3."""
-    cholesky, solve_lower = _small_solvers(small_solve)
     r = actions.shape[0]
     levels: tuple = ()
     mu_s, mu_m, p_sm, p_mm = carry.mu_s, carry.mu_m, carry.p_sm, carry.p_mm
@@ -276,10 +275,8 @@ def _implicit_tail(params, eps, jitter, carry: _Carry, actions, noise: RolloutNo
         pending = _Level(f_s=f_s, f_m=f_m, fp=fp, c=c, q_var=q_std * q_std, w_mat=None)
         o_bar, h_s, r_std = params.linearise_observation(s_bar)
         u_mat = _apply_cov(carry.p_ss, levels + (pending,), h_s.T)  # P'_ss H^T, [n, D]
-        u_vec = h_s @ c
-        s_mat = h_s @ u_mat + jnp.diag(r_std * r_std + jitter)
-        chol = cholesky(_sym(s_mat))
-        w_vec = solve_lower(chol, u_vec)
+        chol, solve_lower = _innovation_cholesky(small_solve, jitter, h_s, u_mat, r_std)
+        w_vec = solve_lower(chol, h_s @ c)
         p_mm = p_mm + eps * eps - w_vec @ w_vec
         log_sigma.append(0.5 * jnp.log(p_mm))
         if not last:
@@ -321,9 +318,6 @@ def belief_log_sigmas(
     _small_solvers(small_solve)  # validates before tracing anything
     if implicit_jacobian not in IMPLICIT_JACOBIANS:
         raise ValueError(f"implicit_jacobian must be one of {IMPLICIT_JACOBIANS}, got {implicit_jacobian!r}")
-    horizon = actions.shape[0]
-    r = implicit_step_count(horizon, implicit_steps)
-    head = horizon - r
     c = params.config
     n = c.latent_dim
     eps = c.property_eps
@@ -338,6 +332,9 @@ def belief_log_sigmas(
         x_s=x0[:n],
         x_m=x0[n],
     )
+    horizon = actions.shape[0]
+    r = implicit_step_count(horizon, implicit_steps)
+    head = horizon - r
     outputs = []
     if head > 0:
         step = lambda cr, inp: _full_step(params, eps, jitter, cr, inp, small_solve)  # noqa: E731
