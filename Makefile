@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export PYTHONUNBUFFERED := 1
 
-.PHONY: demo test test-slow bench venv clean
+.PHONY: demo test test-slow bench sweep venv clean
 
 $(STAMP): pyproject.toml constraints.txt
 	@set -e; if [ ! -x $(PY) ]; then \
@@ -28,6 +28,14 @@ test: $(STAMP)
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
+
+# The CPU sweep (activetouch/sweep.py): every task x method x seed, resumable; results (small
+# files) under experiments/results/cpu, checkpoints under runs/sweep.
+TASKS ?= height mass toppling
+METHODS ?= mpc hand random
+SEEDS ?= 0 1 2
+sweep: $(STAMP)
+	$(PY) -m activetouch.sweep --tasks $(TASKS) --methods $(METHODS) --seeds $(SEEDS)
 
 bench: $(STAMP)
 	@mkdir -p bench_results

@@ -46,6 +46,9 @@ def add_plot_parser(sub) -> None:
                                    "and MuJoCo frames (+ _frames.png/.gif) where OpenGL is available.")
     p.add_argument("dirs", nargs="+", help="run directories")
     p.add_argument("--out", required=True, help="output PNG of the MAE curves")
+    p.add_argument("--metrics", default="mae,contact_rate,final_sigma",
+                   help="comma-separated rows of the curves figure (default: %(default)s; those no run "
+                        "reports are left out)")
     p.add_argument("--no-render", action="store_true", help="skip the MuJoCo frames")
 
 
@@ -146,7 +149,11 @@ def _plot(args) -> int:
     for d in args.dirs:
         if not os.path.exists(os.path.join(d, "metrics.jsonl")):
             return _fail(f"no metrics.jsonl in {d}")
-    print(f"wrote {plots.plot_mae_curves(args.dirs, args.out)}")
+    metrics = tuple(m.strip() for m in args.metrics.split(",") if m.strip())
+    unknown = [m for m in metrics if m not in plots.METRIC_LABELS]
+    if unknown or not metrics:
+        return _fail(f"--metrics {args.metrics!r}: valid names are {', '.join(plots.METRIC_LABELS)}")
+    print(f"wrote {plots.plot_mae_curves(args.dirs, args.out, metrics)}")
     stem = os.path.splitext(args.out)[0]
     try:
         npz = plots.latest_episode_file(args.dirs[0])

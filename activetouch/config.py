@@ -33,6 +33,12 @@ class ModelConfig:
     hidden_dim: int = 128  # width of the observation / noise MLPs
     n_layers: int = 5  # hidden layers of each MLP (the first projects, the others are residual)
     std_floor: float = 1e-3  # positive floor of every predicted std (process and observation)
+    # Floor of the observation std alone (observation-feature units); None = std_floor. The
+    # simulated sensors are noiseless, so without a floor that matches what a sensor resolves the
+    # learned Gamma shrinks towards std_floor where observations are predictable (free motion),
+    # and the filter then reads confident information about the property from tiny, spurious
+    # sensitivities dh/dm there, which the planner seeks out (beyond the paper, which gives none).
+    obs_std_floor: float | None = None
     init_process_std: float = 0.05  # process std (latent units) that the noise net outputs at init
     init_obs_std: float = 0.5  # observation std (obs units) that the noise net outputs at init
     property_low: float = 0.0  # physical units; normalised 0
@@ -41,6 +47,11 @@ class ModelConfig:
     init_property_mean: float | None = None  # physical units; None = middle of the range
     init_property_std: float = 0.3  # normalised units (a uniform prior on [0, 1] has std 0.289)
     init_state_std: float = 0.1  # std of the initial latent belief (latent units, mean 0)
+    # Start the GRU's property-input weights at zero (beyond the paper, which gives no init): an
+    # untrained model then claims no information about the property anywhere, instead of the
+    # random init's spurious sensitivities, which the planner's argmin seeks out and the filter
+    # trusts. Training grows the dependence where the data shows one.
+    zero_property_input: bool = False
     cov_jitter: float = 1e-6  # diagonal boost added to the innovation covariance S before Cholesky
     joseph_update: bool = False  # covariance update in Joseph form (O(n^3) more work, more robust)
     dtype: str = "float32"  # "float32" or "float64" (float64 needs jax x64 enabled)
@@ -59,9 +70,11 @@ class ModelConfig:
                 f"ModelConfig.init_process_std must exceed std_floor={self.std_floor}, "
                 f"got {self.init_process_std!r}"
             )
-        if not self.init_obs_std > self.std_floor:
+        if self.obs_std_floor is not None and not self.obs_std_floor > 0:
+            raise ValueError(f"ModelConfig.obs_std_floor must be None or > 0, got {self.obs_std_floor!r}")
+        if not self.init_obs_std > self.observation_std_floor:
             raise ValueError(
-                f"ModelConfig.init_obs_std must exceed std_floor={self.std_floor}, "
+                f"ModelConfig.init_obs_std must exceed the observation std floor {self.observation_std_floor}, "
                 f"got {self.init_obs_std!r}"
             )
         if not self.property_high > self.property_low:
@@ -83,26 +96,44 @@ class ModelConfig:
     def property_range(self) -> float:
         return self.property_high - self.property_low
 
+    @property
+    def observation_std_floor(self) -> float:
+        """The floor of Gamma's std: obs_std_floor, else std_floor."""
+        return self.std_floor if self.obs_std_floor is None else self.obs_std_floor
+
     def replace(self, **changes) -> "ModelConfig":
         return dataclasses.replace(self, **changes)
 
 
 @dataclass(frozen=True)
 class LossConfig:
-    """The paper's loss: loss = alpha * (-L_o) + L_m, minimised (per sequence, mean over batch).
+    """The paper's loss: loss = alpha * (-L_o) + L_m, minimised (per sequence, mean over batch),
+    plus, beyond the paper, open_loop_weight * (-L_ol) (activetouch.losses).
 
     alpha multiplies the (negated) observation log-likelihood L_o; the property NLL L_m has
     weight 1. `n_samples` is N, the reparameterised samples per step of the predicted belief.
+    open_loop_weight: weight of L_ol, the likelihood of the next `open_loop_steps` observations
+    (None = the whole sub-sequence) under the world model run open loop (no filter update) from
+    the stored belief given the true property: what the planner's simulated worlds do. 0 = the
+    paper's loss.
     """
 
     # The paper gives no value. On the pushed-block system (seq_len 10, 4000 steps, one seed, not
     # a sweep) alpha 0.1 ended at a property MAE of 11-14 % of the prior-mean MAE, alpha 1.0 at 19 %.
     alpha: float = 0.1
     n_samples: int = 8
+    open_loop_weight: float = 0.0
+    open_loop_steps: int | None = None
 
     def __post_init__(self):
         if not self.alpha >= 0:
             raise ValueError(f"LossConfig.alpha must be >= 0, got {self.alpha!r}")
+        if not self.open_loop_weight >= 0:
+            raise ValueError(f"LossConfig.open_loop_weight must be >= 0, got {self.open_loop_weight!r}")
+        if self.open_loop_steps is not None and not (
+                isinstance(self.open_loop_steps, int) and not isinstance(self.open_loop_steps, bool)
+                and self.open_loop_steps >= 1):
+            raise ValueError(f"LossConfig.open_loop_steps must be None or an int >= 1, got {self.open_loop_steps!r}")
         if not (isinstance(self.n_samples, int) and self.n_samples >= 1):
             raise ValueError(f"LossConfig.n_samples must be a positive int, got {self.n_samples!r}")
 
@@ -131,3 +162,6 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.decay_steps must be an int >= 0, got {self.decay_steps!r}")
         if not (isinstance(self.max_skipped, int) and self.max_skipped >= 0):
             raise ValueError(f"TrainConfig.max_skipped must be an int >= 0, got {self.max_skipped!r}")
+        steps = self.loss.open_loop_steps
+        if steps is not None and steps > self.seq_len:
+            raise ValueError(f"TrainConfig.loss.open_loop_steps={steps} must be <= seq_len={self.seq_len}")

@@ -1,7 +1,7 @@
 """`make demo`: the paper's method end to end on a 2-core CPU in minutes (height task).
 
 Trains the learned EKF + information-gathering MPC from scratch (C-MuJoCo backend, a CPU-sized
-config: `demo_config()`), and, in the same run, the random-policy + estimator baseline with the
+config: `activetouch.presets.demo_config()`), and, in the same run, the random-policy + estimator baseline with the
 same budget and the same evaluation episodes. Prints the MAE per evaluation of both (10 episodes,
 the paper's protocol), then a final evaluation of both on `final_episodes` (default 100) fresh
 episodes, the same properties for both, with standard errors: the verdict "mpc below random"
@@ -17,40 +17,7 @@ import os
 import shutil
 import time
 
-from activetouch.config import ModelConfig, TrainConfig
-from activetouch.loop import LoopConfig
-from activetouch.mpc import PlanConfig
-
-
-def demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:
-    """The CPU-sized height-task config (every value here is a choice for speed, not the paper's)."""
-    return LoopConfig(
-        task="height",
-        method=method,
-        backend="c",
-        steps=16_000,
-        seed=seed,
-        batch=16,
-        eval_every=1_600,
-        eval_episodes=10,
-        train_steps=100,
-        buffer_episodes=320,
-        # A box centred on the block (block top x 0.51-0.59 m, y +-0.04 m; the tip starts at
-        # x 0.45 m, z 0.20 m) keeps the random-walk candidates (and the random baseline) near the
-        # object, so that early random motions touch something within the CPU budget. It says
-        # neither where nor how to touch: the same box is used by the random baseline.
-        workspace_low_m=(0.45, -0.08, 0.0),
-        workspace_high_m=(0.65, 0.08, 0.20),
-        # The plan reuses its previous best sequence (shifted) as one candidate (beyond the paper),
-        # so that plans stay consistent long enough to reach the object from the start pose.
-        warm_start=True,
-        model=ModelConfig(latent_dim=16, hidden_dim=32, n_layers=2),
-        train=TrainConfig(batch_size=32, seq_len=10, refresh_chunk=320),
-        # H = 20 steps (1 s; the paper gives no horizon): with H = 12 the plans touched the block's
-        # top less often than random motions did and did not beat random beyond noise
-        # (`python experiments/demo_horizon.py`, README "The demo").
-        plan=PlanConfig(num_candidates=64, horizon=20),
-    )
+from activetouch.presets import demo_config  # noqa: F401  (the demo's config, re-exported)
 
 
 def _table(rows_by_method: dict) -> str:
@@ -74,14 +41,15 @@ def _final_line(finals: dict) -> str:
     nan = sum(f["eval_nan_episodes"] for f in finals.values())
     return (f"final evaluation, {m['episodes']} fresh episodes each: mpc {m['mae']:.4f} +- {m['mae_se']:.4f} m, "
             f"random + estimator {r['mae']:.4f} +- {r['mae_se']:.4f} m (mean +- standard error) -> mpc is "
-            f"{verdict} random ({gap:+.1f} standard errors){f'; {nan} non-finite episodes left out' if nan else ''}")
+            f"{verdict} random ({gap:+.1f} standard errors){f'; {nan} non-finite episodes left out' if nan else ''}; "
+            f"episodes resting on the block's top: mpc {m['contact_rate']:.0%}, random {r['contact_rate']:.0%}")
 
 
 def final_evaluation(run, episodes: int, return_episodes: bool = False):
     """MAE (physical units) of `run`'s current estimator and controller on `episodes` episodes drawn
     from a key that depends only on the seed (the same properties for every method): a dict with
-    mae, mae_std, mae_se (standard error of the mean), eval_nan_episodes, episodes; with
-    return_episodes, also the collected `loop.Episodes`."""
+    mae, mae_std, mae_se (standard error of the mean), contact_rate, final_sigma,
+    eval_nan_episodes, episodes; with return_episodes, also the collected `loop.Episodes`."""
     import jax
 
     from activetouch.loop import Collector, evaluate_episodes
@@ -97,8 +65,8 @@ def final_evaluation(run, episodes: int, return_episodes: bool = False):
         collector.close()
     ok = episodes - row["eval_nan_episodes"]
     se = row["mae_std"] / ok ** 0.5 if ok > 1 else float("nan")
-    summary = {"mae": row["mae"], "mae_std": row["mae_std"], "mae_se": se,
-               "eval_nan_episodes": row["eval_nan_episodes"], "episodes": episodes}
+    summary = {"mae": row["mae"], "mae_std": row["mae_std"], "mae_se": se, "contact_rate": row["contact_rate"],
+               "final_sigma": row["final_sigma"], "eval_nan_episodes": row["eval_nan_episodes"], "episodes": episodes}
     return (summary, collected) if return_episodes else summary
 
 
@@ -117,7 +85,7 @@ def main(seed: int = 0, out_dir: str = "runs/demo", final_episodes: int = 100, *
 
         def show(r, method=method):
             print(f"[{method}] env_steps {r['env_steps']:6d}  MAE {r['mae']:.4f} m +- {r['mae_std']:.4f}  "
-                  f"NLL {r['nll']:.2f}  wall {r['wall_s']:.0f} s", flush=True)
+                  f"NLL {r['nll']:.2f}  top contact {r['contact_rate']:.0%}  wall {r['wall_s']:.0f} s", flush=True)
 
         results[method] = run.train(progress=False, on_row=show)
         finals[method] = final_evaluation(run, final_episodes)
@@ -130,7 +98,7 @@ def main(seed: int = 0, out_dir: str = "runs/demo", final_episodes: int = 100, *
     from activetouch import plots
 
     fig_curve = os.path.join(out_dir, "mae_vs_env_steps.png")
-    plots.plot_mae_curves([os.path.join(out_dir, m) for m in results], fig_curve)
+    plots.plot_mae_curves([os.path.join(out_dir, m) for m in results], fig_curve, ("mae", "contact_rate"))
     fig_episode = os.path.join(out_dir, "episode_belief.png")
     npz = plots.latest_episode_file(os.path.join(out_dir, "mpc"))
     plots.plot_episode_belief(npz, fig_episode)

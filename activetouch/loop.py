@@ -55,8 +55,9 @@ from activetouch.loop_config import (  # noqa: F401  (re-exported)
     config_from_dict,
     config_to_dict,
 )
-from activetouch.mpc import plan, sample_candidates
+from activetouch.mpc import executable_actions, plan, sample_walks
 from activetouch.render import EPISODE_PARAM_PREFIX
+from envs_mjx.world import executed_action
 from activetouch.train import TrainState, init_train_state, mean_over_applied_steps, train_epoch
 # Feature-map scales per observation block: 7 joint angles (rad), 3 forces (N), 3 torques (N m).
 OBS_SCALE = (0.1,) * 7 + (5.0,) * 3 + (0.5,) * 3
@@ -74,20 +75,25 @@ def obs_features(obs, rest):
 
 
 def make_controller(config: LoopConfig, task) -> Callable:
-    """act(params, belief, key, tip_pos f32[3], t i32[], obs f32[13], plan f32[H, 3])
-    -> (action f32[3] (metres), plan f32[H, 3]). `plan` is the controller's memory: for "mpc" with
-    config.warm_start the previous best sequence (shifted inside activetouch.mpc.plan), else unused."""
+    """act(params, belief, key, tip_pos f32[3], t i32[], obs f32[13], memory f32[H, 3])
+    -> (action f32[3] (metres), memory f32[H, 3]). `memory` is the controller's state: for "mpc"
+    the previous plan's raw best walk (`PlanInfo.best_walk`: its first row starts the next
+    candidates' walk, and with config.warm_start the whole walk, shifted, is one candidate); for
+    "random" row 0 is the walk's current raw value; unused by "hand"."""
     cfg = config.plan
     if config.method == "mpc":
         def act(params, belief, key, tip, t, obs, previous):
             warm = previous if config.warm_start else None
-            action, info = plan(params, belief, key, cfg, tip_position=tip, warm_start=warm)
-            return action, info.best_sequence
+            action, info = plan(params, belief, key, cfg, tip_position=tip, warm_start=warm, walk_start=previous[0])
+            return action, info.best_walk
         return act
     if config.method == "random":
         one_step = cfg.replace(horizon=1, num_candidates=1, cem_iterations=0)
-        return lambda params, belief, key, tip, t, obs, previous: (
-            sample_candidates(key, one_step, 3, tip)[0, 0], previous)
+
+        def act_random(params, belief, key, tip, t, obs, previous):
+            walk = sample_walks(key, one_step, 3, 1, previous[0])
+            return executable_actions(walk, one_step, tip)[0, 0], previous.at[0].set(walk[0, 0])
+        return act_random
     if config.method == "hand":
         return lambda params, belief, key, tip, t, obs, previous: (task.policy(t, tip, obs), previous)
     raise ValueError(f"LoopConfig.method {config.method!r} has no belief-space controller here (td3 trains through "
@@ -105,8 +111,9 @@ class Episodes:
     beliefs mean f32[B, T+1, n+1] / cov f32[B, T+1, n+1, n+1] (the belief before each action, the
     last after the final observation), prop f32[B] (physical units), tip f32[B, T+1, 3] (m),
     qpos f32[B, T+1, nq] (for rendering), episode_params {name: f32[B, ...]} (the task's other
-    drawn parameters, e.g. the toppling object's shape; {} for most tasks), finite bool[B] (no
-    NaN/inf anywhere in the episode)."""
+    drawn parameters, e.g. the toppling object's shape; {} for most tasks), informative bool[B] or
+    None (the task's informative-contact event happened: `Task.informative_contact`; None where
+    the task defines none), finite bool[B] (no NaN/inf anywhere in the episode)."""
 
     obs: np.ndarray
     actions: np.ndarray
@@ -116,11 +123,22 @@ class Episodes:
     tip: np.ndarray
     qpos: np.ndarray
     episode_params: dict = field(default_factory=dict)
+    informative: np.ndarray | None = None
     finite: np.ndarray = field(init=False)
 
     def __post_init__(self):
         arrays = (self.obs, self.actions, self.mean, self.cov, self.tip)
         self.finite = np.all([np.isfinite(a).reshape(a.shape[0], -1).all(1) for a in arrays], axis=0)
+
+    @staticmethod
+    def concatenate(parts: list["Episodes"]) -> "Episodes":
+        """The episodes of `parts`, in order, as one batch."""
+        cat = lambda xs: np.concatenate(xs, axis=0)  # noqa: E731
+        fields = ("obs", "actions", "mean", "cov", "prop", "tip", "qpos")
+        informative = None if any(p.informative is None for p in parts) else cat([p.informative for p in parts])
+        return Episodes(**{f: cat([getattr(p, f) for p in parts]) for f in fields},
+                        episode_params={k: cat([p.episode_params[k] for p in parts]) for k in parts[0].episode_params},
+                        informative=informative)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -173,6 +191,7 @@ def _collect_mjx(env, act, filt, B: int, T: int, plan_horizon: int, params, k_re
     def body(carry, k):
         states, belief, memory = carry
         actions, memory = act(params, belief, jax.random.split(k, B), states.tip_pos, states.t[0], states.obs, memory)
+        actions = executed_action(env.world, states.tip_pos, actions)  # what the robot does (its safety box)
         states = jax.vmap(env.step)(states, actions)
         feats = obs_features(states.obs, rest)
         belief = filt(params, belief, actions, feats)
@@ -207,6 +226,7 @@ class Collector:
                                      **config.env_overrides())
         else:
             self.env = mjx_env
+        self.world = self.env.world
 
     def close(self):
         if self.config.backend == "c":
@@ -219,7 +239,10 @@ class Collector:
         else:
             out = self._collect_c(params, k_reset, k_act)
         params_drawn = {k: np.asarray(v, np.float32) for k, v in out.pop("episode_params").items()}
-        return Episodes(**{k: np.asarray(v) for k, v in out.items()}, episode_params=params_drawn)
+        out = {k: np.asarray(v) for k, v in out.items()}
+        informative = self.world.task.informative_contact(self.world.model, out["tip"], out["qpos"], out["prop"],
+                                                          params_drawn)
+        return Episodes(**out, episode_params=params_drawn, informative=informative)
 
     def _collect_c(self, params, k_reset, k_act):
         """Host loop over T: jitted controller, C-MuJoCo physics step, jitted filter."""
@@ -235,8 +258,9 @@ class Collector:
             a, memory = self._act_jit(params, belief, jax.random.split(keys[t], B),
                                       jnp.asarray(env.tip_pos, jnp.float32), jnp.int32(t),
                                       jnp.asarray(obs_raw, jnp.float32), memory)
-            a = np.asarray(a)
-            # NaN actions would crash nothing in MuJoCo but poison the episode: keep them recorded.
+            # What the robot executes (its safety box); NaN actions would crash nothing in MuJoCo but
+            # poison the episode: keep them recorded.
+            a = env.executed_action(np.asarray(a)).astype(np.float32)
             obs_raw = env.step(np.nan_to_num(a))
             belief, feats = self._filter_jit(params, belief, jnp.asarray(a), jnp.asarray(obs_raw, jnp.float32),
                                              self.rest)
@@ -300,12 +324,23 @@ def _refresh(params, buffer: Dataset, chunk: int) -> Dataset:
 # Evaluation
 
 
+def contact_rate(episodes: Episodes, rows=None) -> float | None:
+    """Fraction of episodes (of `rows`, default all) with the informative contact; None if the
+    task defines none or no row is given."""
+    if episodes.informative is None:
+        return None
+    hits = episodes.informative if rows is None else episodes.informative[rows]
+    return float(np.mean(hits)) if hits.size else None
+
+
 def evaluate_episodes(params, episodes: Episodes) -> dict:
     """Metrics of evaluation episodes (NaN episodes counted, never averaged).
 
     mae: mean |final estimate - truth| (physical units); mae_std: its std over episodes;
     mae_curve: f[T+1] MAE at every step; nll: mean -log N(truth | final mean, final sigma)
-    (physical units); per-episode final estimate, sigma and truth."""
+    (physical units); final_sigma: mean final sigma (physical units); contact_rate: fraction of
+    the episodes with the task's informative contact (None where the task defines none);
+    per-episode final estimate, sigma and truth."""
     mean, std = F.property_mean_std(params, F.Belief(jnp.asarray(episodes.mean), jnp.asarray(episodes.cov)))
     mean, std = np.asarray(mean, np.float64), np.asarray(std, np.float64)
     ok = episodes.finite & np.isfinite(mean).all(1) & np.isfinite(std).all(1) & (std > 0).all(1)
@@ -318,6 +353,8 @@ def evaluate_episodes(params, episodes: Episodes) -> dict:
         "mae_std": float(err[g, -1].std()) if g.size else None,
         "mae_curve": err[g].mean(0).round(6).tolist() if g.size else None,
         "nll": float(nll[g].mean()) if g.size else None,
+        "final_sigma": float(std[g, -1].mean()) if g.size else None,
+        "contact_rate": contact_rate(episodes, g),
         "eval_nan_episodes": int((~ok).sum()),
     }
     per_episode = {"estimate": mean[:, -1], "sigma": std[:, -1], "truth": truth, "finite": ok}
@@ -355,6 +392,8 @@ class Run:
         self.ckpt = RunCheckpointer(os.path.join(out_dir, "checkpoints"), max_to_keep=config.checkpoint_keep)
         self._collector = None
         self._eval_collector = None
+        self._explore_collector = None
+        self._mixed = None
 
     # -- construction -------------------------------------------------------------------------
     @staticmethod
@@ -397,6 +436,35 @@ class Run:
         if self._collector is None:
             self._collector = Collector(self.config, self.config.batch, self.rest_obs)
         return self._collector
+
+    @property
+    def explore_collector(self) -> Collector:
+        """The random controller's collector for the first `explore_steps` of a planning run."""
+        if self._explore_collector is None:
+            self._explore_collector = Collector(dataclasses.replace(self.config, method="random"), self.config.batch,
+                                                self.rest_obs)
+        return self._explore_collector
+
+    @property
+    def mixed_collectors(self) -> tuple[Collector, Collector]:
+        """(planner, random) collectors of a planning run's later iterations: batch - explore_episodes
+        and explore_episodes episodes."""
+        if self._mixed is None:
+            cfg, k = self.config, self.config.explore_episodes
+            self._mixed = (Collector(cfg, cfg.batch - k, self.rest_obs),
+                           Collector(dataclasses.replace(cfg, method="random"), k, self.rest_obs))
+        return self._mixed
+
+    def _collect(self, key) -> tuple[Episodes, str]:
+        """This iteration's training episodes and which controller(s) collected them."""
+        c, cfg = self.counters, self.config
+        params = self.state.params
+        if cfg.method != "mpc" or (cfg.explore_episodes == 0 and c.env_steps >= cfg.explore_steps):
+            return self.collector(params, key), cfg.method
+        if c.env_steps < cfg.explore_steps:
+            return self.explore_collector(params, key), "random"
+        planner, random = self.mixed_collectors
+        return Episodes.concatenate([planner(params, key), random(params, jax.random.fold_in(key, 1))]), "mpc+random"
 
     @property
     def eval_collector(self) -> Collector:
@@ -446,13 +514,15 @@ class Run:
         c, cfg = self.counters, self.config
         k_collect, k_train = jax.random.split(self.iteration_key(c.iteration))
         t0 = time.perf_counter()
-        episodes = self.collector(self.state.params, k_collect)
+        episodes, collected_by = self._collect(k_collect)
         t1 = time.perf_counter()
         nan_eps = int((~episodes.finite).sum())
         self.buffer, c.cursor, written = write_episodes(self.buffer, episodes, c.cursor)
         c.collect_nan_episodes += nan_eps
         filled = min(c.cursor, cfg.buffer_episodes)
-        info = {"collect_nan_episodes": nan_eps, "train_loss": None, "train_skipped": int(self.state.skipped)}
+        info = {"collect_nan_episodes": nan_eps, "collect_contact_rate": contact_rate(episodes),
+                "collect_method": collected_by,
+                "train_loss": None, "train_skipped": int(self.state.skipped)}
         if filled > 0:
             self.state, m = train_epoch(self.state, self.buffer, k_train, cfg.train_steps, jnp.int32(filled))
             info["train_loss"] = mean_over_applied_steps(m)["loss"]
@@ -509,7 +579,8 @@ class Run:
             t_eval = time.perf_counter()
             row, _ = self.evaluate()
             c.wall_s = wall0 + time.perf_counter() - t0
-            rows.append(self._write_row(row, {"collect_nan_episodes": 0, "train_loss": None, "train_skipped": 0,
+            rows.append(self._write_row(row, {"collect_nan_episodes": 0, "collect_contact_rate": None,
+                                              "train_loss": None, "train_skipped": 0,
                                               "eval_s": round(time.perf_counter() - t_eval, 3)}))
             if on_row:
                 on_row(rows[-1])
@@ -535,6 +606,7 @@ class Run:
         return rows
 
     def close(self):
-        for col in {id(x): x for x in (self._collector, self._eval_collector) if x is not None}.values():
+        collectors = (self._collector, self._eval_collector, self._explore_collector) + (self._mixed or ())
+        for col in {id(x): x for x in collectors if x is not None}.values():
             col.close()
         self.ckpt.close()

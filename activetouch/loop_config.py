@@ -21,9 +21,9 @@ MATMUL_PRECISIONS = ("default", "high", "highest")
 class LoopConfig:
     """One training run. Counts in env steps; `episode_steps=None` keeps the task's default.
 
-    model.property_low/high are overwritten by the task's property range (`resolved`).
-    workspace_low_m/high_m: box (m, world) that keeps the planner's and the random policy's
-    fingertip targets in reach; None = the robot's whole workspace.
+    model.property_low/high are overwritten by the task's property range (`resolved`); the
+    planner's workspace box is the task's safety box (TaskConfig.workspace_low_m/high_m, else the
+    robot's workspace) unless plan.workspace_low_m/high_m are set.
     """
 
     task: str = "height"
@@ -40,10 +40,17 @@ class LoopConfig:
     refresh_every: int = 1  # iterations between belief refreshes
     buffer_episodes: int = 1024  # replay capacity (FIFO); covariances dominate its memory
     nthread: int = 2  # C backend threads
-    workspace_low_m: tuple[float, float, float] | None = None
-    workspace_high_m: tuple[float, float, float] | None = None
     checkpoint_keep: int = 2
     warm_start: bool = False  # mpc: seed one candidate with the previous plan, shifted (beyond the paper)
+    # mpc: the first `explore_steps` env steps are collected by the random controller (the same
+    # random walk as the candidates) instead of the planner, whose untrained model's plans are
+    # arbitrary anyway (beyond the paper; 0 = the paper). Evaluations always use the planner.
+    explore_steps: int = 0
+    # mpc: after explore_steps, this many of each iteration's `batch` training episodes are
+    # collected by the random controller, the rest by the planner, so that the model keeps seeing
+    # states the planner avoids and learns where its information claims are wrong (beyond the
+    # paper; 0 = the paper). Evaluations always use the planner alone.
+    explore_episodes: int = 0
     # jax.default_matmul_precision for everything the run compiles. "highest" = true float32
     # products: on a GPU "default" means TF32 (10-bit mantissa), with which the paper-size EKF's
     # training produced non-finite losses (38 of its first 200 steps on an H100); CPUs are float32 either way.
@@ -57,6 +64,11 @@ class LoopConfig:
 
         if self.task not in task_names():
             raise ValueError(f"LoopConfig.task: unknown task {self.task!r}; valid: {', '.join(task_names())}")
+        if not (isinstance(self.explore_steps, int) and self.explore_steps >= 0):
+            raise ValueError(f"LoopConfig.explore_steps must be an int >= 0, got {self.explore_steps!r}")
+        if not (isinstance(self.explore_episodes, int) and 0 <= self.explore_episodes < self.batch):
+            raise ValueError(f"LoopConfig.explore_episodes must be an int in [0, batch={self.batch}), "
+                             f"got {self.explore_episodes!r}")
         if self.method not in METHODS:
             raise ValueError(f"LoopConfig.method: unknown method {self.method!r}; valid: {', '.join(METHODS)}")
         if self.backend not in BACKENDS:
@@ -72,8 +84,6 @@ class LoopConfig:
                              f"valid: {', '.join(MATMUL_PRECISIONS)}")
         if self.episode_steps is not None and not (isinstance(self.episode_steps, int) and self.episode_steps >= 2):
             raise ValueError(f"LoopConfig.episode_steps must be None or an int >= 2, got {self.episode_steps!r}")
-        if (self.workspace_low_m is None) != (self.workspace_high_m is None):
-            raise ValueError("LoopConfig.workspace_low_m and workspace_high_m must be given together")
         if self.train.seq_len >= self.horizon:
             raise ValueError(f"TrainConfig.seq_len={self.train.seq_len} must be < the episode length {self.horizon}")
 
@@ -94,20 +104,20 @@ class LoopConfig:
         return {} if self.episode_steps is None else {"episode_steps": self.episode_steps}
 
     def resolved(self) -> "LoopConfig":
-        """model.property_low/high set to the task's range, plan workspace set to the loop's box."""
+        """model.property_low/high set to the task's range; the plan's workspace box, if unset, to
+        the box the robot's targets are clipped into (the task's safety box)."""
+        from envs_mjx.robot import RobotConfig
         from envs_mjx.tasks.base import get_task_class
+        from envs_mjx.world import workspace_box
 
-        lo, hi = get_task_class(self.task).default_config().property_range
-        low, high = self.workspace_low_m, self.workspace_high_m
-        if low is None:
-            from envs_mjx.robot import RobotConfig
-
-            low, high = RobotConfig().workspace_low_m, RobotConfig().workspace_high_m
-        return dataclasses.replace(
-            self,
-            model=self.model.replace(property_low=float(lo), property_high=float(hi)),
-            plan=self.plan.replace(workspace_low_m=tuple(map(float, low)), workspace_high_m=tuple(map(float, high))),
-        )
+        task_config = dataclasses.replace(get_task_class(self.task).default_config(), **self.env_overrides())
+        lo, hi = task_config.property_range
+        plan = self.plan
+        if plan.workspace_low_m is None:
+            low, high = workspace_box(task_config, RobotConfig())
+            plan = plan.replace(workspace_low_m=low, workspace_high_m=high)
+        return dataclasses.replace(self, model=self.model.replace(property_low=float(lo), property_high=float(hi)),
+                                   plan=plan)
 
 
 def buffer_shapes(config: LoopConfig) -> dict[str, tuple[int, ...]]:

@@ -10,6 +10,16 @@
 per sequence (sums over the sequence's steps), averaged over the batch. L_m is evaluated in the
 filter's normalised property units; in physical units it differs by the constant
 T log(property_range), which changes no gradient.
+
+Beyond the paper (LossConfig.open_loop_weight beta, default 0): loss += beta * (-L_ol),
+
+    L_ol = sum_{t<K} (1/N) sum_i log N(o_t | h(s_{t+1}^i), Gamma(s_{t+1}^i)^2),
+           s_0^i ~ b_0^s | m = m_true,  s_{t+1}^i = f(s_t^i, m_true, a_t)
+
+the observations of the first K steps under the world model run OPEN LOOP from the stored belief
+(conditioned on the true property), with no filter update. The planner simulates each candidate
+exactly so (`belief_rollout`); L_o alone trains one-step predictions, after which the model need
+not foresee, say, a contact several steps ahead.
 """
 
 from __future__ import annotations
@@ -50,6 +60,33 @@ def observation_log_likelihood(params: models.Params, predicted: Belief, obs, ke
     return jnp.sum(jax.vmap(one_step)(predicted.mean, predicted.cov, obs, keys))
 
 
+def open_loop_log_likelihood(params: models.Params, belief0: Belief, actions, obs, property_physical, key,
+                             n_samples: int, steps: int | None = None):
+    """L_ol of one sequence (module doc): belief0 the belief before actions[0], actions f32[L, A],
+    obs f32[L, D] (obs[t] follows actions[t]), property (physical units), the first `steps`
+    (None = L) observations -> f32[]."""
+    c = params.config
+    n = c.latent_dim
+    steps = obs.shape[0] if steps is None else min(steps, obs.shape[0])
+    m = normalise_property(params, property_physical)
+    mean, cov = belief0.mean, belief0.cov
+    gain = cov[:n, n] / cov[n, n]
+    cond_mean = mean[:n] + gain * (m - mean[n])
+    cond_cov = cov[:n, :n] - jnp.outer(gain, cov[:n, n]) + c.cov_jitter * jnp.eye(n, dtype=cov.dtype)
+    chol = jnp.linalg.cholesky(0.5 * (cond_cov + cond_cov.T))
+    s0 = cond_mean[None] + jax.random.normal(key, (n_samples, n), mean.dtype) @ chol.T  # [N, n]
+
+    def step(s, inputs):
+        a, o = inputs
+        s = jax.vmap(lambda x: models.dynamics(params, x, m, a))(s)
+        log_lik = jax.vmap(lambda x: distrax.MultivariateNormalDiag(
+            loc=models.observe(params, x), scale_diag=models.obs_std(params, x)).log_prob(o))(s)
+        return s, jnp.mean(log_lik)
+
+    _, per_step = jax.lax.scan(step, s0, (actions[:steps], obs[:steps]))
+    return jnp.sum(per_step)
+
+
 def property_log_likelihood(params, filtered: Belief, property_physical) -> jax.Array:
     """sum_t log b_t^m(m_true) (normalised units). filtered: Belief with leading T -> f32[]."""
     m_true = normalise_property(params, property_physical)
@@ -57,7 +94,7 @@ def property_log_likelihood(params, filtered: Belief, property_physical) -> jax.
 
 
 def sequence_loss(params, belief0: Belief, actions, obs, property_physical, key, config: LossConfig):
-    """(loss f32[], metrics) of one sequence: alpha * (-L_o) + L_m."""
+    """(loss f32[], metrics) of one sequence: alpha * (-L_o) + L_m [+ open_loop_weight * (-L_ol)]."""
     predicted, filtered = filter_sequence_with_predictions(params, belief0, actions, obs)
     l_o = observation_log_likelihood(params, predicted, obs, key, config.n_samples)
     l_m = -property_log_likelihood(params, filtered, property_physical)
@@ -68,7 +105,14 @@ def sequence_loss(params, belief0: Belief, actions, obs, property_physical, key,
         "final_property_abs_error": jnp.abs(m_mean - property_physical),
         "final_property_std": m_std,
     }
-    return config.alpha * (-l_o) + l_m, metrics
+    total = config.alpha * (-l_o) + l_m
+    if config.open_loop_weight > 0:
+        l_ol = open_loop_log_likelihood(params, belief0, actions, obs, property_physical,
+                                        jax.random.fold_in(key, 1), config.n_samples,
+                                        config.open_loop_steps)
+        metrics["L_ol"] = l_ol
+        total = total + config.open_loop_weight * (-l_ol)
+    return total, metrics
 
 
 def loss_and_metrics(params, batch: Batch, key, config: LossConfig = LossConfig()):

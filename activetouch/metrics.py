@@ -13,6 +13,12 @@ physical units), eval_nan_episodes, collect_nan_episodes (this iteration),
 collect_nan_episodes_total, train_loss (mean over the iteration's steps), train_skipped (total
 non-finite train steps skipped), buffer_episodes, backend, and the wall seconds of the
 iteration's phases: collect_s, train_s, refresh_s, eval_s (this evaluation).
+Behaviour metrics: contact_rate (fraction of the evaluation episodes with the task's informative
+contact, `Task.informative_contact`; None where the task defines none), final_sigma (mean final
+property sigma, physical units), collect_contact_rate (the same rate over this iteration's
+training episodes; None on the row before training) and collect_method (the controller that
+collected them: the run's method, "random" during LoopConfig.explore_steps, "mpc+random" with
+LoopConfig.explore_episodes).
 NaN rule: episodes with a NaN/inf anywhere are counted in *_nan_episodes and excluded from
 mae/mae_std/mae_curve/nll and from training.
 """

@@ -239,6 +239,9 @@ def init_params(key: jax.Array, config: ModelConfig = ModelConfig()) -> Params:
     if config.dtype == "float64" and not jax.config.jax_enable_x64:
         raise ValueError("ModelConfig.dtype='float64' needs jax x64 (jax.experimental.enable_x64())")
     model = WorldModel(config, rngs=nnx.Rngs(params=key))
+    if config.zero_property_input:  # row 0 of the input kernel multiplies m (_gru_input)
+        kernel = model.dynamics.input_gates.kernel
+        kernel.value = kernel.value.at[0].set(0.0)
     graphdef, state = nnx.split(model)
     return Params(state=state, graphdef=graphdef, config=config)
 
@@ -271,9 +274,9 @@ def observe(params: Params, s: jax.Array) -> jax.Array:
 
 
 def obs_std(params: Params, s: jax.Array) -> jax.Array:
-    """Diagonal of the Cholesky factor of Gamma(s): f32[D], >= std_floor."""
+    """Diagonal of the Cholesky factor of Gamma(s): f32[D], >= ModelConfig.observation_std_floor."""
     c = params.config
-    return _std_head(params.module().obs_noise(s), c.init_obs_std, c.std_floor)
+    return _std_head(params.module().obs_noise(s), c.init_obs_std, c.observation_std_floor)
 
 
 def observe_jacobian(params: Params, s: jax.Array):

@@ -2,9 +2,15 @@
 
     plan(params, belief, key, config) -> (action f32[A], PlanInfo)
 
-1. K candidate action sequences f32[K, H, A]: Gaussian random walks of the fingertip, i.e. i.i.d.
-   N(0, action_std_m^2) displacement steps, clipped per axis to +-action_limit_m and, when a
-   `tip_position` is passed and the config has a workspace box, so that the tip stays inside it.
+1. K candidate action sequences f32[K, H, A] drawn from a Gaussian random walk with stationary
+   std `action_std_m` (the paper: 10 cm) and step-to-step correlation `action_correlation` rho:
+   r_t = rho r_{t-1} + sqrt(1 - rho^2) action_std_m eps_t, eps_t ~ N(0, I); the actions are r_t
+   clipped per axis to +-action_limit_m (what the robot executes) and, when a `tip_position` is
+   passed and the config has a workspace box, so that the tip's predicted path stays inside it
+   (`clip_to_workspace`). rho = 0 gives i.i.d. N(0, std^2) deltas (the walk is then that of the
+   commanded target, summed over steps); rho > 0 makes the delta itself persistent, the walk
+   starting from `walk_start` (the raw r of the action just executed: a controller's memory), so
+   that executed actions under an uninformative cost form the same walk.
 2. One simulated world per plan (common random numbers, default): a state x_0 ~ b_0 and process
    and observation noise shared by all K candidates, so candidates differ only by their actions.
 3. For every candidate, the fused belief rollout (`activetouch.belief_rollout`) gives
@@ -58,6 +64,14 @@ class PlanConfig:
     horizon: int = 10  # H
     action_std_m: float = 0.10  # std of each random-walk step (paper: 10 cm)
     action_limit_m: float = 0.05  # per-axis clip of each action (robosuite OSC_POSITION delta)
+    # rho of the walk (module doc 1). 0 = i.i.d. deltas. The impedance servo re-anchors its target on
+    # the measured tip every env step, so a delta held for k steps moves the tip ~ tip_gain * k * delta
+    # while i.i.d. deltas mostly cancel: rho > 0 lets candidates travel (beyond the paper, which
+    # gives only the walk's 10 cm std).
+    action_correlation: float = 0.0
+    # Tip displacement per commanded metre per env step in free motion (measured on the robot's
+    # servo: tests/test_envs_robot.py), used only to predict the tip path for the workspace clip.
+    tip_gain: float = 0.22
     workspace_low_m: tuple[float, ...] | None = None  # absolute box for the tip, used with tip_position
     workspace_high_m: tuple[float, ...] | None = None
     common_random_numbers: bool = True  # one simulated world shared by all candidates
@@ -77,6 +91,10 @@ class PlanConfig:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise ValueError(f"PlanConfig.{name} must be an int >= 1, got {value!r}")
+        if not 0.0 <= self.action_correlation < 1.0:
+            raise ValueError(f"PlanConfig.action_correlation must be in [0, 1), got {self.action_correlation!r}")
+        if not 0.0 < self.tip_gain <= 1.0:
+            raise ValueError(f"PlanConfig.tip_gain must be in (0, 1], got {self.tip_gain!r}")
         for name in ("action_std_m", "action_limit_m", "cem_min_std_m"):
             value = getattr(self, name)
             if not value >= 0:
@@ -122,7 +140,8 @@ class PlanConfig:
 class PlanInfo(NamedTuple):
     """What a plan saw. costs f32[K] (sum_t log sigma^m_t, normalised units), candidates
     f32[K, H, A], best_index i32[], best_cost f32[], best_sequence f32[H, A], best_log_sigma
-    f32[H], num_nan_costs i32[]."""
+    f32[H], num_nan_costs i32[], best_walk f32[H, A] (the raw walk r_t behind best_sequence, before
+    any clip: the controller's memory for the next plan's walk_start and warm_start)."""
 
     costs: jax.Array
     candidates: jax.Array
@@ -131,33 +150,60 @@ class PlanInfo(NamedTuple):
     best_sequence: jax.Array
     best_log_sigma: jax.Array
     num_nan_costs: jax.Array
+    best_walk: jax.Array
 
 
-def clip_to_workspace(actions: jax.Array, tip_position: jax.Array, low, high) -> jax.Array:
-    """Rewrites actions f32[..., H, A] so that tip + cumsum(actions) stays in [low, high]
-    (per axis). Clipping positions is 1-Lipschitz, so per-step action limits still hold."""
+def clip_to_workspace(actions: jax.Array, tip_position: jax.Array, low, high, tip_gain: float = 1.0) -> jax.Array:
+    """Actions f32[..., H, A] as the robot executes them from tip_position f32[A] (m): the servo
+    target tip + a is clipped into [low, high] per axis (envs_mjx.world.servo_ctrl), and the tip
+    then moves by tip_gain times the executed delta (the predicted path, p_{t+1} = p_t + gain a'_t).
+    tip_gain = 1 clips the summed deltas (the commanded target path). Clipping positions is
+    1-Lipschitz, so per-step action limits still hold; in-box paths are unchanged."""
     low = jnp.asarray(low, actions.dtype)
     high = jnp.asarray(high, actions.dtype)
-    tip = jnp.broadcast_to(jnp.clip(tip_position, low, high), actions.shape)
-    low = jnp.broadcast_to(low, actions.shape)
-    high = jnp.broadcast_to(high, actions.shape)
-    path = jnp.clip(tip + jnp.cumsum(actions, axis=-2), low, high)
-    previous = jnp.concatenate([tip[..., :1, :], path[..., :-1, :]], axis=-2)
-    return path - previous
+    shape = actions.shape[:-2] + actions.shape[-1:]
+    low, high = jnp.broadcast_to(low, shape), jnp.broadcast_to(high, shape)
+    tip = jnp.clip(jnp.broadcast_to(tip_position, shape), low, high)
+
+    def step(p, a):
+        executed = jnp.clip(p + a, low, high) - p
+        return p + tip_gain * executed, executed
+
+    _, executed = jax.lax.scan(step, tip, jnp.moveaxis(actions, -2, 0))
+    return jnp.moveaxis(executed, 0, -2)
 
 
-def _constrain(actions, config: PlanConfig, tip_position):
-    actions = jnp.clip(actions, -config.action_limit_m, config.action_limit_m)
+def executable_actions(walks, config: PlanConfig, tip_position=None):
+    """Raw walks f32[..., H, A] -> executable actions: the per-axis limit, then the workspace."""
+    actions = jnp.clip(walks, -config.action_limit_m, config.action_limit_m)
     if tip_position is not None and config.workspace_low_m is not None:
-        actions = clip_to_workspace(actions, tip_position, config.workspace_low_m, config.workspace_high_m)
+        actions = clip_to_workspace(actions, tip_position, config.workspace_low_m, config.workspace_high_m,
+                                    config.tip_gain)
     return actions
 
 
-def sample_candidates(key, config: PlanConfig, action_dim: int, tip_position=None, num=None, dtype=jnp.float32):
-    """Random-walk candidates f32[num, H, A] (num defaults to K), clipped (see module doc)."""
+def sample_walks(key, config: PlanConfig, action_dim: int, num=None, walk_start=None, dtype=jnp.float32):
+    """Raw random walks r f32[num, H, A] (module doc 1), before any clip; num defaults to K.
+    walk_start: optional f32[A], r_{-1} (used only when action_correlation > 0; default 0)."""
     num = config.num_candidates if num is None else num
-    steps = config.action_std_m * jax.random.normal(key, (num, config.horizon, action_dim), dtype)
-    return _constrain(steps, config, tip_position)
+    eps = config.action_std_m * jax.random.normal(key, (num, config.horizon, action_dim), dtype)
+    rho = config.action_correlation
+    if rho == 0.0:
+        return eps
+    start = jnp.zeros((action_dim,), dtype) if walk_start is None else jnp.asarray(walk_start, dtype)
+
+    def step(r, e):
+        r = rho * r + (1.0 - rho ** 2) ** 0.5 * e
+        return r, r
+
+    _, walks = jax.lax.scan(step, jnp.broadcast_to(start, (num, action_dim)), jnp.swapaxes(eps, 0, 1))
+    return jnp.swapaxes(walks, 0, 1)
+
+
+def sample_candidates(key, config: PlanConfig, action_dim: int, tip_position=None, num=None, dtype=jnp.float32,
+                      walk_start=None):
+    """Random-walk candidates f32[num, H, A] (num defaults to K), clipped (see module doc)."""
+    return executable_actions(sample_walks(key, config, action_dim, num, walk_start, dtype), config, tip_position)
 
 
 def shift_sequence(sequence: jax.Array) -> jax.Array:
@@ -213,7 +259,7 @@ def _evaluate(params, belief, candidates, worlds, world_offset: int, config: Pla
     return jnp.sum(log_sigma, axis=-1), log_sigma
 
 
-def _check_inputs(params, belief, config: PlanConfig, tip_position, warm_start):
+def _check_inputs(params, belief, config: PlanConfig, tip_position, warm_start, walk_start=None):
     c = params.config
     n1 = c.state_dim
     if not isinstance(config, PlanConfig):
@@ -225,6 +271,8 @@ def _check_inputs(params, belief, config: PlanConfig, tip_position, warm_start):
         )
     if warm_start is not None and warm_start.shape != (config.horizon, c.action_dim):
         raise ValueError(f"warm_start must be f32[{config.horizon},{c.action_dim}], got {warm_start.shape}")
+    if walk_start is not None and jnp.shape(walk_start) != (c.action_dim,):
+        raise ValueError(f"walk_start must be f32[{c.action_dim}], got {jnp.shape(walk_start)}")
     if tip_position is not None:
         if config.workspace_low_m is None:
             raise ValueError("tip_position given but PlanConfig has no workspace box (workspace_low_m/high_m)")
@@ -236,19 +284,21 @@ def _check_inputs(params, belief, config: PlanConfig, tip_position, warm_start):
 
 
 def plan(params, belief, key, config: PlanConfig = PlanConfig(), *, tip_position=None, warm_start=None,
-         map_candidates=vmap_candidates):
+         walk_start=None, map_candidates=vmap_candidates):
     """One receding-horizon planning step.
 
     params: anything the filter accepts (learned `models.Params`, or a synthetic system);
     belief: Belief(mean f32[n+1], cov f32[n+1, n+1]) (property last, normalised);
     key: PRNG key; tip_position: optional f32[A] current fingertip position (metres), used only
     to clip candidates to the config's workspace box (the belief does not know it);
-    warm_start: optional f32[H, A], the previous call's `info.best_sequence`;
+    warm_start: optional f32[H, A], the previous call's `info.best_walk` (shifted by one step here);
+    walk_start: optional f32[A], r_{-1} of the candidates' walk (the raw walk value of the action
+    just executed, `info.best_walk[0]` of the previous call; used when action_correlation > 0);
     map_candidates: how the belief rollouts map over candidates (`vmap_candidates`; see
     `activetouch.sharding.plan_sharded` for the candidates split over devices).
     Returns (action f32[A], PlanInfo). Pure; jit with `config` static (`plan_jit`).
     """
-    _check_inputs(params, belief, config, tip_position, warm_start)
+    _check_inputs(params, belief, config, tip_position, warm_start, walk_start)
     a_dim = params.config.action_dim
     dtype = belief.mean.dtype
     k_worlds, k_cand = jax.random.split(key)
@@ -257,11 +307,11 @@ def plan(params, belief, key, config: PlanConfig = PlanConfig(), *, tip_position
     round_keys = jax.random.split(k_cand, len(config.round_sizes))
 
     # Round 0: the paper's random-walk candidates (plus the shifted previous plan).
-    first = sample_candidates(round_keys[0], config, a_dim, tip_position, config.round_sizes[0], dtype)
+    walks = sample_walks(round_keys[0], config, a_dim, config.round_sizes[0], walk_start, dtype)
     if warm_start is not None:
-        first = first.at[0].set(_constrain(shift_sequence(warm_start.astype(dtype)), config, tip_position))
-    candidates = first
-    costs, log_sigma = _evaluate(params, belief, first, worlds, 0, config, map_candidates)
+        walks = walks.at[0].set(shift_sequence(warm_start.astype(dtype)))
+    candidates = executable_actions(walks, config, tip_position)
+    costs, log_sigma = _evaluate(params, belief, candidates, worlds, 0, config, map_candidates)
 
     # CEM rounds: Gaussian per (step, axis) fitted to the elites among everything evaluated so far.
     for r, size in enumerate(config.round_sizes[1:], start=1):
@@ -271,9 +321,10 @@ def plan(params, belief, key, config: PlanConfig = PlanConfig(), *, tip_position
         mean = jnp.mean(elite, axis=0)
         std = jnp.maximum(jnp.std(elite, axis=0), config.cem_min_std_m)
         draws = mean[None] + std[None] * jax.random.normal(round_keys[r], (size,) + mean.shape, dtype)
-        new = _constrain(draws, config, tip_position)
+        new = executable_actions(draws, config, tip_position)
         new_costs, new_log_sigma = _evaluate(params, belief, new, worlds, candidates.shape[0], config,
                                               map_candidates)
+        walks = jnp.concatenate([walks, draws])
         candidates = jnp.concatenate([candidates, new])
         costs = jnp.concatenate([costs, new_costs])
         log_sigma = jnp.concatenate([log_sigma, new_log_sigma])
@@ -291,6 +342,7 @@ def plan(params, belief, key, config: PlanConfig = PlanConfig(), *, tip_position
         best_sequence=best_sequence,
         best_log_sigma=log_sigma[best],
         num_nan_costs=jnp.sum(is_nan.astype(jnp.int32)),
+        best_walk=walks[best],
     )
     return action, info
 
@@ -299,12 +351,15 @@ plan_jit = jax.jit(plan, static_argnames=("config", "map_candidates"))
 """`plan` compiled with `config` static: one compilation per (config, shapes)."""
 
 
-def plan_batch(params, beliefs, keys, config: PlanConfig = PlanConfig(), *, tip_positions=None, warm_starts=None):
+def plan_batch(params, beliefs, keys, config: PlanConfig = PlanConfig(), *, tip_positions=None, warm_starts=None,
+               walk_starts=None):
     """`plan` vmapped over environments: beliefs with leading axis B, keys [B], optional
-    tip_positions f32[B, A] and warm_starts f32[B, H, A]. Each env plans its own K candidates."""
-    in_axes = (0, 0, None if tip_positions is None else 0, None if warm_starts is None else 0)
+    tip_positions f32[B, A], warm_starts f32[B, H, A] and walk_starts f32[B, A]. Each env plans
+    its own K candidates."""
+    extra = (tip_positions, warm_starts, walk_starts)
+    in_axes = (0, 0) + tuple(None if x is None else 0 for x in extra)
 
-    def one(belief, key, tip, warm):
-        return plan(params, belief, key, config, tip_position=tip, warm_start=warm)
+    def one(belief, key, tip, warm, walk):
+        return plan(params, belief, key, config, tip_position=tip, warm_start=warm, walk_start=walk)
 
-    return jax.vmap(one, in_axes=in_axes)(beliefs, keys, tip_positions, warm_starts)
+    return jax.vmap(one, in_axes=in_axes)(beliefs, keys, *extra)

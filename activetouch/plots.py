@@ -1,4 +1,5 @@
-"""Figures (matplotlib, PNG): MAE vs env steps with a band over seeds (paper Fig. 3) and one
+"""Figures (matplotlib, PNG): MAE (and the behaviour metrics: informative-contact rate, final
+sigma) vs env steps with a band over seeds (paper Fig. 3) and one
 evaluation episode's property belief, mean +- sigma over time against the truth (Figs. 4-5)."""
 
 from __future__ import annotations
@@ -29,14 +30,22 @@ def read_metrics(run_dir: str) -> list[dict]:
         return [json.loads(line) for line in f if line.strip()]
 
 
-def mae_bands(rows_per_run: list[list[dict]]) -> dict:
+METRIC_LABELS = {
+    "mae": "MAE of the final estimate",
+    "contact_rate": "informative-contact rate",
+    "final_sigma": "mean final sigma",
+}
+
+
+def metric_bands(rows_per_run: list[list[dict]], metric: str = "mae") -> dict:
     """{(task, method): (env_steps f[S], mean f[S], low f[S], high f[S], n_seeds)}: per env step,
-    mean and min-max over the runs (seeds) that evaluated there; rows with mae None are skipped."""
+    mean and min-max over the runs (seeds) that evaluated there; rows whose `metric` is None or
+    missing are skipped."""
     grouped = defaultdict(lambda: defaultdict(list))
     for rows in rows_per_run:
         for r in rows:
-            if r.get("mae") is not None:
-                grouped[(r["task"], r["method"])][r["env_steps"]].append(r["mae"])
+            if r.get(metric) is not None:
+                grouped[(r["task"], r["method"])][r["env_steps"]].append(r[metric])
     out = {}
     for k, by_step in grouped.items():
         steps = np.array(sorted(by_step))
@@ -46,27 +55,39 @@ def mae_bands(rows_per_run: list[list[dict]]) -> dict:
     return out
 
 
-def plot_mae_curves(run_dirs: list[str], out_png: str) -> str:
-    """One panel per task: MAE of the final estimate vs env steps, a line per method (mean over
-    seeds) with a min-max band over seeds."""
+def mae_bands(rows_per_run: list[list[dict]]) -> dict:
+    """`metric_bands` of the MAE."""
+    return metric_bands(rows_per_run, "mae")
+
+
+def plot_mae_curves(run_dirs: list[str], out_png: str, metrics: tuple[str, ...] = ("mae",)) -> str:
+    """One column per task, one row per metric (`METRIC_LABELS`; metrics no run reports are left
+    out): the metric vs env steps, a line per method (mean over seeds) with a min-max band over
+    seeds."""
+    unknown = [m for m in metrics if m not in METRIC_LABELS]
+    if unknown:
+        raise ValueError(f"unknown metric(s) {unknown}; valid: {', '.join(METRIC_LABELS)}")
     plt = _pyplot()
-    bands = mae_bands([read_metrics(d) for d in run_dirs])
-    if not bands:
+    rows = [read_metrics(d) for d in run_dirs]
+    if not mae_bands(rows):
         raise ValueError(f"no evaluations with a finite MAE in {run_dirs}")
-    tasks = sorted({t for t, _ in bands})
-    fig, axes = plt.subplots(1, len(tasks), figsize=(5 * len(tasks), 3.6), squeeze=False)
-    for ax, task in zip(axes[0], tasks):
-        for (t, method), (steps, mean, low, high, n) in sorted(bands.items()):
-            if t != task:
-                continue
-            line, = ax.plot(steps, mean, marker="o", ms=3, label=f"{method} ({n} seed{'s' if n > 1 else ''})")
-            ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2)
-        ax.set_title(task)
-        ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:g}k" if x else "0")
-        ax.set_xlabel("env steps")
-        ax.set_ylabel("MAE of the final estimate")
-        ax.grid(alpha=0.3)
-        ax.legend()
+    panels = [(m, metric_bands(rows, m)) for m in metrics]
+    panels = [(m, b) for m, b in panels if b]
+    tasks = sorted({t for _, bands in panels for t, _ in bands})
+    fig, axes = plt.subplots(len(panels), len(tasks), figsize=(5 * len(tasks), 3.6 * len(panels)), squeeze=False)
+    for row, (metric, bands) in zip(axes, panels):
+        for ax, task in zip(row, tasks):
+            for (t, method), (steps, mean, low, high, n) in sorted(bands.items()):
+                if t != task:
+                    continue
+                line, = ax.plot(steps, mean, marker="o", ms=3, label=f"{method} ({n} seed{'s' if n > 1 else ''})")
+                ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2)
+            ax.set_title(task)
+            ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:g}k" if x else "0")
+            ax.set_xlabel("env steps")
+            ax.set_ylabel(METRIC_LABELS[metric])
+            ax.grid(alpha=0.3)
+            ax.legend()
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(out_png)), exist_ok=True)
     fig.savefig(out_png, dpi=120)

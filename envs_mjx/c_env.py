@@ -24,17 +24,9 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from envs_mjx.robot import SENSOR_FT, SENSOR_JOINTS, SENSOR_TIP
-from envs_mjx.world import World, draw_episode, initial_ctrl, noise_std, split_reset_key
+from envs_mjx.world import World, draw_episode, executed_action, initial_ctrl, noise_std, servo_ctrl, split_reset_key
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-
-
-def servo_ctrl_np(world: World, tip_pos: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """f64[..., 6]: numpy twin of world.servo_ctrl (same clipping); tip_pos, actions f[..., 3] m."""
-    r = world.robot
-    delta = np.clip(actions, -r.max_delta_m, r.max_delta_m)
-    target = np.clip(tip_pos + delta, r.workspace_low_m, r.workspace_high_m)
-    return np.concatenate([target, np.zeros(target.shape[:-1] + (3,))], axis=-1)
 
 
 class CBatchEnv:
@@ -132,8 +124,12 @@ class CBatchEnv:
         return self.obs
 
     def servo_ctrl(self, actions: np.ndarray) -> np.ndarray:
-        """f64[B, 6]: servo targets for the current tip positions (see servo_ctrl_np)."""
-        return servo_ctrl_np(self.world, self.tip_pos, actions)
+        """f64[B, 6]: servo targets for the current tip positions (world.servo_ctrl in numpy)."""
+        return servo_ctrl(self.world, self.tip_pos, np.asarray(actions, np.float64), xp=np)
+
+    def executed_action(self, actions: np.ndarray) -> np.ndarray:
+        """f64[B, 3]: the deltas the robot executes for `actions` at the current tips (world.executed_action)."""
+        return executed_action(self.world, self.tip_pos, np.asarray(actions, np.float64), xp=np)
 
     def step(self, actions: np.ndarray) -> np.ndarray:
         """One env step for the batch; actions f[B, 3] (target deltas, m). Returns obs f64[B, 13]."""

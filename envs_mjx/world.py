@@ -91,15 +91,31 @@ def sample_episode(world: World, key: jax.Array):
     return e.prop, e.overrides, e.qpos, e.mocap_pos, e.mocap_quat
 
 
-def servo_ctrl(world: World, tip_pos: jax.Array, action: jax.Array) -> jax.Array:
-    """f32[6] servo targets: tip target = clip(tip + clip(action, +-max_delta), workspace), rotation 0.
+def workspace_box(task_config, robot: RobotConfig) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(low, high) m, world frame: the box the fingertip target is clipped into, the task's safety
+    box (TaskConfig.workspace_low_m/high_m) where it sets one, else the robot's workspace."""
+    if task_config.workspace_low_m is not None:
+        return tuple(map(float, task_config.workspace_low_m)), tuple(map(float, task_config.workspace_high_m))
+    return tuple(robot.workspace_low_m), tuple(robot.workspace_high_m)
 
-    tip_pos: f32[3] measured fingertip position (m, world); action: f32[3] target delta (m)."""
+
+def executed_action(world: World, tip_pos, action, xp=jnp):
+    """f32[..., 3]: the target delta the robot executes for `action` (m) at tip `tip_pos` (m, world):
+    clip(tip + clip(action, +-max_delta), workspace_box) - tip. `xp`: jnp, or np (the C backend)."""
     r = world.robot
-    delta = jnp.clip(action, -r.max_delta_m, r.max_delta_m)
-    target = jnp.clip(tip_pos + delta, jnp.asarray(r.workspace_low_m, jnp.float32),
-                      jnp.asarray(r.workspace_high_m, jnp.float32))
-    return jnp.concatenate([target, jnp.zeros(3, target.dtype)])
+    low, high = workspace_box(world.task.config, r)
+    delta = xp.clip(action, -r.max_delta_m, r.max_delta_m)
+    target = tip_pos + delta
+    low, high = (xp.broadcast_to(xp.asarray(b, target.dtype), target.shape) for b in (low, high))
+    return xp.clip(target, low, high) - tip_pos
+
+
+def servo_ctrl(world: World, tip_pos, action, xp=jnp):
+    """f32[..., 6] servo targets: tip + executed_action (see there), rotation 0.
+
+    tip_pos: f32[..., 3] measured fingertip position (m, world); action: f32[..., 3] target delta (m)."""
+    target = tip_pos + executed_action(world, tip_pos, action, xp)
+    return xp.concatenate([target, xp.zeros(target.shape[:-1] + (3,), target.dtype)], axis=-1)
 
 
 def initial_ctrl(world: World) -> jax.Array:

@@ -34,7 +34,7 @@ def test_ft_reads_the_finger_weight_while_moving_freely():
     w = (r.ft_mass_kg + r.finger_mass_kg) * G
     tip0 = env.tip_pos.copy()
     for _ in range(10):
-        obs = env.step(np.array([[-0.02, 0.01, 0.0]]))
+        obs = env.step(np.array([[0.02, 0.01, 0.0]]))  # into the task's safety box
         np.testing.assert_allclose(obs[0, 7:10], [0.0, 0.0, w], atol=0.3)
     assert np.linalg.norm(env.tip_pos - tip0) > 0.03  # it did move (~8 cm/s)
 

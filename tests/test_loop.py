@@ -2,6 +2,7 @@
 the NaN rule, the compiled MJX epoch, config overrides, and that a tiny run trains end to end."""
 
 import dataclasses
+import json
 
 import jax
 import jax.numpy as jnp
@@ -113,6 +114,26 @@ def test_a_tiny_run_trains_evaluates_and_writes_metrics(tmp_path):
     assert any(changed) and int(run.state.step) == 8
 
 
+def test_a_run_is_deterministic_on_one_machine(tmp_path):
+    """The same config twice: identical metrics.jsonl (wall times aside), with this project's
+    additions to the paper switched on (correlated walks, exploration steps, the open-loop loss)."""
+    from activetouch.config import LossConfig
+    from activetouch.metrics import comparable
+
+    config = dataclasses.replace(TINY, explore_steps=30, plan=TINY.plan.replace(action_correlation=0.9),
+                                 train=dataclasses.replace(TINY.train, loss=LossConfig(open_loop_weight=0.5)))
+    rows = []
+    for name in ("a", "b"):
+        run = Run.create(config, str(tmp_path / name))
+        run.train(progress=False)
+        run.close()
+        with open(tmp_path / name / "metrics.jsonl") as f:
+            rows.append([comparable(json.loads(line)) for line in f])
+    assert len(rows[0]) == 3 and rows[0] == rows[1]
+    assert [r["collect_method"] for r in rows[0][1:]] == ["random", "mpc"]
+    assert all(r["contact_rate"] is not None and r["final_sigma"] > 0 for r in rows[0])
+
+
 @pytest.mark.slow  # ~55 s; the default suite runs the loop on the height task
 @pytest.mark.parametrize("task", ["mass", "toppling"])
 def test_the_loop_runs_on_the_other_tasks(task, tmp_path):
@@ -134,9 +155,14 @@ def test_the_loop_runs_on_the_other_tasks(task, tmp_path):
 
 def test_overrides_parse_types_and_name_the_bad_field():
     c = apply_overrides(TINY, ["batch=5", "model.latent_dim=12", "plan.horizon=2", "train.loss.alpha=0.5",
-                               "workspace_low_m=0.3,-0.1,0.0", "workspace_high_m=(0.7,0.1,0.2)", "eval_at_start=false"])
+                               "plan.workspace_low_m=0.3,-0.1,0.0", "plan.workspace_high_m=(0.7,0.1,0.2)",
+                               "eval_at_start=false"])
     assert (c.batch, c.model.latent_dim, c.plan.horizon, c.train.loss.alpha) == (5, 12, 2, 0.5)
-    assert c.workspace_low_m == (0.3, -0.1, 0.0) and c.eval_at_start is False
+    assert c.plan.workspace_low_m == (0.3, -0.1, 0.0) and c.eval_at_start is False
+    # an explicit plan workspace is kept by resolved(); unset, it becomes the task's safety box
+    assert c.resolved().plan.workspace_high_m == (0.7, 0.1, 0.2)
+    from envs_mjx.tasks.height import HeightConfig
+    assert TINY.resolved().plan.workspace_low_m == HeightConfig().workspace_low_m
     for bad, field in [("batch", "malformed"), ("=3", "malformed"), ("bogus=1", "bogus"), ("model.nope=1", "model.nope"),
                        ("batch=x", "batch"), ("plan.horizon=0", "horizon"), ("plan.num_candidates=0", "num_candidates"),
                        ("steps=-1", "steps"), ("task=cube", "task"), ("model=3", "model")]:
@@ -191,7 +217,8 @@ def test_random_controller_accepts_a_cem_plan_config():
 
     config = dataclasses.replace(TINY, method="random", plan=PlanConfig(num_candidates=8, horizon=3, cem_iterations=2))
     act = make_controller(config.resolved(), task=None)
-    action, _ = act(None, None, jax.random.key(0), jnp.array([0.5, 0.0, 0.1]), 0, None, None)
+    memory = jnp.zeros((config.plan.horizon, 3))  # the controller's state (row 0: the walk's last value)
+    action, _ = act(None, None, jax.random.key(0), jnp.array([0.5, 0.0, 0.1]), 0, None, memory)
     assert action.shape == (3,) and bool(jnp.all(jnp.abs(action) <= config.plan.action_limit_m + 1e-6))
 
 

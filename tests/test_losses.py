@@ -109,3 +109,32 @@ def test_loss_is_deterministic_for_a_key_and_varies_with_it():
     b = loss(params, batch, jax.random.key(1))
     c = loss(params, batch, jax.random.key(2))
     assert float(a) == float(b) and float(a) != float(c)
+
+
+def test_open_loop_term_equals_a_deterministic_rollout_for_a_point_mass_belief():
+    """With a (near) zero belief covariance every sample starts at the latent mean: L_ol must equal
+    sum_t log N(o_t | h(s_{t+1}), diag(Gamma(s_{t+1}))^2), s_{t+1} = f(s_t, m_true, a_t), with no
+    filter update, and its weight must add beta * (-L_ol) to the paper's loss."""
+    with jax.enable_x64(True):
+        params = _params("float64", cov_jitter=0.0)
+        n, length = params.config.latent_dim, 4
+        mean = jax.random.normal(jax.random.key(3), (n + 1,), jnp.float64)
+        belief0 = F.Belief(mean, 1e-16 * jnp.eye(n + 1))
+        actions = jax.random.normal(jax.random.key(4), (length, params.config.action_dim), jnp.float64)
+        obs = jax.random.normal(jax.random.key(5), (length, params.config.obs_dim), jnp.float64)
+        prop = 1.25
+        got = losses.open_loop_log_likelihood(params, belief0, actions, obs, prop, jax.random.key(6), 3, steps=3)
+        m = (prop - 0.5) / 1.5
+        s, want = mean[:n], 0.0
+        for t in range(3):
+            s = models.dynamics(params, s, m, actions[t])
+            want += np.sum(_normal_logpdf(np.asarray(obs[t]), np.asarray(models.observe(params, s)),
+                                          np.asarray(models.obs_std(params, s))))
+        np.testing.assert_allclose(got, want, rtol=1e-6)
+    params = _params()
+    batch = _batch(params)
+    key = jax.random.key(7)
+    base, m0 = _loss_and_metrics(params, batch, key, LossConfig())
+    weighted, m1 = _loss_and_metrics(params, batch, key, LossConfig(open_loop_weight=0.5))
+    assert "L_ol" not in m0 and np.isfinite(m1["L_ol"])
+    np.testing.assert_allclose(weighted, base - 0.5 * m1["L_ol"], rtol=1e-5)

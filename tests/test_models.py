@@ -95,6 +95,13 @@ def test_noise_heads_positive_with_floor_and_initial_values():
     r = models.obs_std(params, 10 * s)
     assert q.shape == (config.latent_dim,) and r.shape == (config.obs_dim,)
     assert np.all(np.asarray(q) >= 0.01) and np.all(np.asarray(r) >= 0.01)
+    # obs_std_floor: its own floor for Gamma only
+    config = ModelConfig(std_floor=0.01, obs_std_floor=0.2, init_process_std=0.05, init_obs_std=0.5, **SMALL)
+    params = jax.tree.map(lambda x: x - 100.0, models.init_params(jax.random.key(0), config))
+    np.testing.assert_allclose(models.obs_std(params, 10 * s), 0.2, rtol=1e-5)
+    assert float(jnp.min(models.process_std(params, 10 * s, m, a))) < 0.2
+    with pytest.raises(ValueError, match="init_obs_std"):
+        ModelConfig(obs_std_floor=0.6, init_obs_std=0.5, **SMALL)
 
 
 def test_params_is_a_pytree_with_static_config():
@@ -125,3 +132,30 @@ def test_paper_default_sizes():
 def test_float64_without_x64_raises():
     with pytest.raises(ValueError, match="float64"):
         models.init_params(jax.random.key(0), ModelConfig(dtype="float64", **SMALL))
+
+
+def test_zero_property_input_makes_the_untrained_filter_claim_no_information():
+    """ModelConfig.zero_property_input: df/dm = 0 at init, so the filter's property sigma follows
+    the prior plus its random walk whatever it observes; with the default init it shrinks; the
+    loss still reaches the zeroed weights."""
+    from activetouch import filter as F
+    from activetouch import losses
+    from activetouch.data import Batch
+
+    small = dict(latent_dim=6, obs_dim=3, action_dim=2, hidden_dim=16, n_layers=2)
+    obs = jax.random.normal(jax.random.key(1), (20, 3))
+    actions = jax.random.normal(jax.random.key(2), (20, 2))
+    sigmas = {}
+    for zero in (False, True):
+        params = models.init_params(jax.random.key(0), ModelConfig(**small, zero_property_input=zero))
+        _, filtered = F.filter_sequence_with_predictions(params, F.initial_belief(params), actions, obs)
+        sigmas[zero] = float(jnp.sqrt(filtered.cov[-1, -1, -1]))
+    prior = (0.3 ** 2 + 20 * 1e-3 ** 2) ** 0.5
+    np.testing.assert_allclose(sigmas[True], prior, rtol=1e-4)
+    assert sigmas[False] < 0.9 * prior, sigmas
+    params = models.init_params(jax.random.key(0), ModelConfig(**small, zero_property_input=True))
+    b0 = F.initial_belief(params)
+    batch = Batch(obs=obs[None], actions=actions[None], property=jnp.array([0.7]),
+                  belief0=jax.tree.map(lambda x: x[None], b0))
+    grads = jax.grad(losses.loss)(params, batch, jax.random.key(3))
+    assert float(jnp.max(jnp.abs(grads.state["dynamics"]["input_gates"]["kernel"][...][0]))) > 0

@@ -18,7 +18,7 @@ from activetouch.belief_rollout import (
 )
 from activetouch.config import ModelConfig
 from activetouch.contact_zone import ContactZoneModel, run_episode
-from activetouch.mpc import PlanConfig, clip_to_workspace, plan, plan_batch, sample_candidates
+from activetouch.mpc import PlanConfig, clip_to_workspace, plan, plan_batch, sample_candidates, sample_walks
 
 SMALL = ModelConfig(latent_dim=16, obs_dim=5, action_dim=3, hidden_dim=16, n_layers=3)
 
@@ -129,15 +129,42 @@ def test_candidates_respect_action_limit_and_workspace():
     cands = sample_candidates(jax.random.key(10), config, 3, tip_position=tip)
     assert cands.shape == (64, 8, 3)
     assert float(jnp.max(jnp.abs(cands))) <= config.action_limit_m + 1e-7
-    path = tip[None, None, :] + jnp.cumsum(cands, axis=1)
-    assert float(jnp.min(path - jnp.array(config.workspace_low_m)[None, None, :])) >= -1e-6
-    assert float(jnp.max(path - jnp.array(config.workspace_high_m)[None, None, :])) <= 1e-6
+    # the servo target (predicted tip + executed delta) stays in the box along the predicted path
+    low, high = jnp.array(config.workspace_low_m), jnp.array(config.workspace_high_m)
+    p = jnp.broadcast_to(tip, (64, 3))
+    for t in range(8):
+        target = p + cands[:, t]
+        assert float(jnp.min(target - low[None])) >= -1e-6 and float(jnp.max(target - high[None])) <= 1e-6
+        p = p + config.tip_gain * cands[:, t]
+    # tip_gain = 1: the summed deltas (the commanded target path) stay in the box
+    unit = clip_to_workspace(cands, tip, low, high, tip_gain=1.0)
+    path = tip[None, None, :] + jnp.cumsum(unit, axis=1)
+    assert float(jnp.min(path - low[None, None])) >= -1e-6 and float(jnp.max(path - high[None, None])) <= 1e-6
     # the walk has the configured spread before clipping saturates it
     raw = sample_candidates(jax.random.key(10), config.replace(action_limit_m=10.0), 3)
     assert 0.09 < float(jnp.std(raw)) < 0.11
     # clip_to_workspace leaves in-box paths unchanged
     small = 0.001 * jnp.ones((1, 3, 3))
     np.testing.assert_allclose(clip_to_workspace(small, jnp.zeros(3), (-1, -1, -1), (1, 1, 1)), small, atol=1e-7)
+
+
+def test_correlated_walk_has_the_configured_spread_persistence_and_start():
+    rho = 0.9
+    config = PlanConfig(num_candidates=4096, horizon=12, action_correlation=rho)
+    walks = sample_walks(jax.random.key(3), config, 3)
+    assert walks.shape == (4096, 12, 3)
+    # stationary std 10 cm at every step when started at 0... after the first step: sqrt(1 - rho^2) * 0.1
+    np.testing.assert_allclose(float(jnp.std(walks[:, 0])), (1 - rho ** 2) ** 0.5 * 0.1, rtol=0.05)
+    lag1 = np.corrcoef(np.asarray(walks[:, 5:, 0]).ravel(), np.asarray(walks[:, 4:-1, 0]).ravel())[0, 1]
+    assert abs(lag1 - rho) < 0.03, lag1
+    # a walk_start carries over: the first step's mean is rho * start
+    start = jnp.array([0.05, -0.05, 0.0])
+    started = sample_walks(jax.random.key(3), config, 3, walk_start=start)
+    np.testing.assert_allclose(np.asarray(jnp.mean(started[:, 0], axis=0)), rho * np.asarray(start), atol=3e-3)
+    # rho = 0 is the paper's i.i.d. walk and ignores walk_start
+    iid = config.replace(action_correlation=0.0)
+    np.testing.assert_array_equal(sample_walks(jax.random.key(3), iid, 3, walk_start=start),
+                                  sample_walks(jax.random.key(3), iid, 3))
 
 
 @pytest.mark.parametrize(

@@ -3,16 +3,17 @@
 import json
 
 import numpy as np
+import pytest
 
 from activetouch import plots
 
 
-def _write_run(path, seed, maes, method="mpc", task="height"):
+def _write_run(path, seed, maes, method="mpc", task="height", contact=None):
     path.mkdir(parents=True)
     with open(path / "metrics.jsonl", "w") as f:
         for i, m in enumerate(maes):
             f.write(json.dumps(dict(env_steps=100 * i, mae=m, mae_std=0.0, wall_s=1.0, task=task, method=method,
-                                    seed=seed)) + "\n")
+                                    seed=seed, contact_rate=None if contact is None else contact[i])) + "\n")
     return str(path)
 
 
@@ -33,6 +34,12 @@ def test_figures_are_written_as_png(tmp_path):
     a = _write_run(tmp_path / "a", 0, [0.05, 0.03])
     b = _write_run(tmp_path / "b", 0, [0.5, 0.3], task="mass")
     out = plots.plot_mae_curves([a, b], str(tmp_path / "fig" / "mae.png"))
+    c = _write_run(tmp_path / "c", 1, [0.05, 0.03], contact=[0.0, 0.5])
+    both = plots.plot_mae_curves([a, c], str(tmp_path / "fig" / "both.png"), ("mae", "contact_rate", "final_sigma"))
+    bands = plots.metric_bands([plots.read_metrics(c)], "contact_rate")
+    np.testing.assert_allclose(bands[("height", "mpc")][1], [0.0, 0.5])
+    with pytest.raises(ValueError, match="unknown metric"):
+        plots.plot_mae_curves([a], str(tmp_path / "x.png"), ("mea",))
     T = 6
     (tmp_path / "a" / "episodes").mkdir()
     np.savez(tmp_path / "a" / "episodes" / "eval_000000100.npz", property_mean=np.full((2, T + 1), 0.08),
@@ -40,6 +47,6 @@ def test_figures_are_written_as_png(tmp_path):
              task="height", env_steps=100)
     npz = plots.latest_episode_file(a)
     ep = plots.plot_episode_belief(npz, str(tmp_path / "episode.png"))
-    for path in (out, ep):
+    for path in (out, both, ep):
         with open(path, "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"

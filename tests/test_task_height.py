@@ -5,7 +5,7 @@ import mujoco
 import numpy as np
 
 import envs_mjx.registry as registry
-from envs_mjx.c_env import servo_ctrl_np
+from envs_mjx.world import servo_ctrl
 from envs_mjx.tasks.base import FINGER_GEOM, FINGER_RADIUS_M
 from tests.test_task_mass import _random_episodes_check
 
@@ -24,7 +24,7 @@ def _first_contact_heights(name, n, key):
         tip = d.sensordata[13:16].copy()
         for t in range(env.world.episode_steps):
             a = np.asarray(env.task.policy(np.int32(t), tip.astype(np.float32), np.zeros(13, np.float32)))
-            d.ctrl[:] = servo_ctrl_np(env.world, tip, a)
+            d.ctrl[:] = servo_ctrl(env.world, tip, a, xp=np)
             for _ in range(env.world.substeps):
                 mujoco.mj_step(m, d)
                 if any({d.contact.geom1[k], d.contact.geom2[k]} == {block, finger} for k in range(d.ncon)):

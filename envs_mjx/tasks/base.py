@@ -163,6 +163,10 @@ class TaskConfig:
     start_tip_pos_m: where the fingertip starts each episode (world, m); the start arm posture is
         solved by inverse kinematics for it once per config, finger pointing down.
     joint_noise_std_rad / force_noise_std_n / torque_noise_std_nm: Gaussian observation noise.
+    workspace_low_m / workspace_high_m: the task's safety box (world, m): every method's fingertip
+        target is clipped into it (envs_mjx.world.executed_action), like a robot's safety limits;
+        None = the robot's whole workspace (RobotConfig). It bounds where the robot may go, the
+        same for every controller; it must say nothing about where or how to touch.
     """
 
     property_range: tuple[float, float] = (0.0, 1.0)
@@ -171,6 +175,8 @@ class TaskConfig:
     joint_noise_std_rad: float = 0.0
     force_noise_std_n: float = 0.0
     torque_noise_std_nm: float = 0.0
+    workspace_low_m: tuple[float, float, float] | None = None
+    workspace_high_m: tuple[float, float, float] | None = None
 
     def validate(self) -> None:
         """Raise a one-line ValueError naming the bad field."""
@@ -185,6 +191,13 @@ class TaskConfig:
             v = getattr(self, f)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"{f} must be finite and >= 0, got {v}")
+        low, high = self.workspace_low_m, self.workspace_high_m
+        if (low is None) != (high is None):
+            raise ValueError("workspace_low_m and workspace_high_m must be given together")
+        if low is not None and not (len(low) == len(high) == 3 and all(lo < hi for lo, hi in zip(low, high))):
+            raise ValueError(f"workspace_low_m {low} must be below workspace_high_m {high} on all 3 axes")
+        if low is not None and not all(lo <= s <= hi for lo, s, hi in zip(low, self.start_tip_pos_m, high)):
+            raise ValueError(f"start_tip_pos_m {self.start_tip_pos_m} must lie inside the workspace box {low}..{high}")
 
 
 class Task:
@@ -246,6 +259,15 @@ class Task:
     def policy(self, t: jax.Array, tip_pos: jax.Array, obs: jax.Array) -> jax.Array:
         """f32[3]: hand-engineered action (fingertip target delta, m) at env step t."""
         raise NotImplementedError
+
+    # -- behaviour metric -----------------------------------------------------------------------
+    def informative_contact(self, model: mujoco.MjModel, tip: np.ndarray, qpos: np.ndarray, prop: np.ndarray,
+                            episode_params: dict[str, np.ndarray]) -> np.ndarray | None:
+        """bool[B]: did each episode contain the touch that reveals the property (host numpy)?
+        tip f[B, T+1, 3] (m, world), qpos f[B, T+1, nq], prop f[B] (physical units), the episodes'
+        drawn parameters. A measurement of behaviour only (never used by any controller).
+        Default None: the task defines no such event (the metric is then reported as None)."""
+        return None
 
 
 def register_task(cls: type[Task]) -> type[Task]:

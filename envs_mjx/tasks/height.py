@@ -16,6 +16,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 
 from envs_mjx.tasks.base import (FINGER_GEOM, FINGER_RADIUS_M, TABLE_TOP_Z, Task, TaskConfig,
                                  body_id, register_task)
@@ -38,6 +39,10 @@ class HeightConfig(TaskConfig):
     descend_delta_m: float = 0.03
     approach_steps: int = 8
     friction: float = 0.5
+    # The safety box (TaskConfig): around the block's region, from the start pose's height down to
+    # the table; the same for every method (it bounds where, never how, the robot moves).
+    workspace_low_m: tuple[float, float, float] | None = (0.45, -0.08, 0.0)
+    workspace_high_m: tuple[float, float, float] | None = (0.65, 0.08, 0.20)
 
     @property
     def block_half_height_m(self) -> float:
@@ -55,7 +60,8 @@ class HeightConfig(TaskConfig):
 
 
 HEIGHT_REAL_ROBOT = HeightConfig(property_range=(0.27, 0.34), start_tip_pos_m=(0.45, 0.0, 0.40),
-                                 block_half_xy_m=(0.06, 0.06))
+                                 block_half_xy_m=(0.06, 0.06), workspace_low_m=(0.45, -0.12, 0.0),
+                                 workspace_high_m=(0.65, 0.12, 0.40))
 
 
 @register_task
@@ -89,6 +95,16 @@ class HeightTask(Task):
         approach = above - tip_pos
         descend = jnp.concatenate([approach[:2], jnp.asarray([-c.descend_delta_m], jnp.float32)])
         return jnp.where(t < c.approach_steps, approach, descend).astype(jnp.float32)
+
+
+    def informative_contact(self, model, tip, qpos, prop, episode_params):
+        """The fingertip rested on the block's top at least once: inside its footprint, the tip
+        sphere's bottom within 1 cm of the top (tip f[B, T+1, 3], prop f[B] m)."""
+        c = self.config
+        (cx, cy), (hx, hy) = c.block_xy_m, c.block_half_xy_m
+        inside = (np.abs(tip[..., 0] - cx) < hx) & (np.abs(tip[..., 1] - cy) < hy)
+        on_top = tip[..., 2] - TABLE_TOP_Z - FINGER_RADIUS_M - np.asarray(prop)[:, None] < 0.01
+        return (inside & on_top).any(axis=1)
 
 
 @register_task

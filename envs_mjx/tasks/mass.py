@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 
 from envs_mjx.tasks.base import (FINGER_GEOM, FINGER_RADIUS_M, TABLE_GEOM, TABLE_TOP_Z, Task,
-                                 TaskConfig, body_id, register_task)
+                                 TaskConfig, body_id, joint_qpos_slice, register_task)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +45,9 @@ class MassConfig(TaskConfig):
     push_standoff_m: float = 0.01
     push_delta_m: float = 0.012
     approach_steps: int = 12
+    # The safety box (TaskConfig): the table region around the cube, up to the start height.
+    workspace_low_m: tuple[float, float, float] | None = (0.40, -0.08, 0.0)
+    workspace_high_m: tuple[float, float, float] | None = (0.70, 0.08, 0.10)
 
     def validate(self) -> None:
         super().validate()
@@ -104,3 +107,9 @@ class MassTask(Task):
         approach = behind - tip_pos
         push = jnp.asarray([c.push_delta_m, 0.0, 0.0], jnp.float32) + jnp.asarray([0.0, 1.0, 1.0], jnp.float32) * approach
         return jnp.where(t < c.approach_steps, approach, push).astype(jnp.float32)
+
+    def informative_contact(self, model, tip, qpos, prop, episode_params):
+        """The cube was pushed: its centre moved at least 2 cm on the table from where it started
+        (qpos f[B, T+1, nq])."""
+        xy = np.asarray(qpos)[..., joint_qpos_slice(model, "cube_joint")][..., :2]
+        return (np.linalg.norm(xy - xy[:, :1], axis=-1) >= 0.02).any(axis=1)

@@ -101,6 +101,9 @@ class TopplingConfig(TaskConfig):
     tap_standoff_m: float = 0.01
     tap_push_steps: int = 5
     tap_rise_steps: int = 2
+    # The safety box (TaskConfig): the table region around the object, up to above its top.
+    workspace_low_m: tuple[float, float, float] | None = (0.35, -0.08, 0.0)
+    workspace_high_m: tuple[float, float, float] | None = (0.65, 0.08, 0.25)
 
     def validate(self) -> None:
         super().validate()
@@ -301,6 +304,19 @@ class TopplingTask(Task):
     def policy(self, t: jax.Array, tip_pos: jax.Array, obs: jax.Array) -> jax.Array:
         """Tap forward at rising heights (see the module docstring): target = the staircase waypoint."""
         return (self.tap_waypoint(t) - tip_pos).astype(jnp.float32)
+
+    def informative_contact(self, model, tip, qpos, prop, episode_params):
+        """The finger made the object tip (tilt above 20 deg), or pushed it (it moved over 1 mm
+        in an env step) with the fingertip centre both below and above the threshold h* = prop
+        (tip f[B, T+1, 3] m, qpos f[B, T+1, nq])."""
+        q = np.asarray(qpos)
+        tipped = (np.asarray(object_tilt_rad(model, q)) > np.radians(20.0)).any(axis=1)
+        xy = q[..., joint_qpos_slice(model, FREE_JOINT)][..., :2]
+        moved = np.linalg.norm(np.diff(xy, axis=1), axis=-1) > 1e-3  # [B, T]: step t -> t+1
+        height = np.asarray(tip)[:, 1:, 2] - TABLE_TOP_Z  # the tip during that step's end
+        h = np.asarray(prop)[:, None]
+        below, above = (moved & (height < h)).any(axis=1), (moved & (height > h)).any(axis=1)
+        return tipped | (below & above)
 
 
 def object_tilt_rad(model: mujoco.MjModel, qpos) -> jax.Array:

@@ -1,0 +1,54 @@
+"""CPU-sized run configs: one per task, the same for every method of a task (`make demo` and
+`make sweep` use them). Every value is a choice for a 2-core CPU, not the paper's, except where
+a comment says so.
+
+    cpu_config(task, method, seed, steps=None) -> LoopConfig
+"""
+
+from __future__ import annotations
+
+from activetouch.config import LossConfig, ModelConfig, TrainConfig
+from activetouch.loop_config import LoopConfig
+from activetouch.mpc import PlanConfig
+
+CPU_TASKS = ("height", "mass", "toppling")
+METHODS = ("mpc", "hand", "random")
+CPU_STEPS = 16_000  # env steps per run (one demo run: 20 iterations of 16 episodes x 50 steps)
+
+
+def cpu_config(task: str = "height", method: str = "mpc", seed: int = 0, steps: int | None = None) -> LoopConfig:
+    """The CPU config of `task` for `method` ("mpc", "hand", "random"; "td3" trains through
+    activetouch.baselines.td3). Raises a one-line ValueError for an unknown task or method."""
+    if task not in CPU_TASKS:
+        raise ValueError(f"no CPU config for task {task!r}; valid: {', '.join(CPU_TASKS)}")
+    if method not in METHODS + ("td3",):
+        raise ValueError(f"unknown method {method!r}; valid: {', '.join(METHODS + ('td3',))}")
+    config = LoopConfig(
+        task=task,
+        method=method,
+        backend="c",
+        steps=CPU_STEPS if steps is None else steps,
+        seed=seed,
+        batch=16,
+        eval_every=1_600,
+        eval_episodes=10,
+        train_steps=100,
+        buffer_episodes=320,
+        # The plan reuses its previous best walk (shifted) as one candidate (beyond the paper), so
+        # that plans stay consistent long enough to reach the object.
+        warm_start=True,
+        # zero_property_input and obs_std_floor (beyond the paper; ModelConfig explains both): on
+        # the height task they took the hand policy's estimator from 0.0069 to 0.0025 m (seed 0,
+        # 100 final episodes; README "Learning on the CPU").
+        model=ModelConfig(latent_dim=16, hidden_dim=32, n_layers=2, zero_property_input=True, obs_std_floor=0.05),
+        train=TrainConfig(batch_size=32, seq_len=10, refresh_chunk=320, loss=LossConfig()),
+        # H = 20 steps (1 s; the paper gives no horizon).
+        plan=PlanConfig(num_candidates=64, horizon=20),
+    )
+    return config
+
+
+def demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:
+    """`make demo`'s config: the height task's CPU config."""
+    return cpu_config("height", method, seed)
+

@@ -1,0 +1,183 @@
+"""`make sweep`: every (task, method, seed) trained with the task's CPU config
+(`activetouch.presets.cpu_config`), each final model evaluated on 100 fresh episodes whose
+properties depend only on the seed (the same for every method of a seed).
+
+    python -m activetouch.sweep --tasks height mass --methods mpc hand random --seeds 0 1 2
+
+Writes, per combination, OUT/<task>/<method>/seed<k>/metrics.jsonl (the run's evaluation rows)
+and final.json (mae, mae_se, mae_std, episodes, contact_rate, final_sigma, env_steps, wall_s);
+then OUT/summary.md (a table per task, the verdicts against random and the ratio to hand) and
+OUT/<task>_curves.png (MAE and informative-contact rate vs env steps, a band over seeds).
+Checkpoints and episodes go to RUNS/<task>/<method>/seed<k> (not committed). A combination with
+a final.json is skipped; an interrupted one resumes from its last checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import time
+
+import numpy as np
+
+DEFAULT_OUT = os.path.join("experiments", "results", "cpu")
+DEFAULT_RUNS = os.path.join("runs", "sweep")
+FINAL_KEYS = ("mae", "mae_se", "mae_std", "episodes", "eval_nan_episodes", "contact_rate", "final_sigma")
+
+
+def combination_dir(root: str, task: str, method: str, seed: int) -> str:
+    return os.path.join(root, task, method, f"seed{seed}")
+
+
+def run_one(task: str, method: str, seed: int, out: str, runs: str, final_episodes: int = 100,
+            steps: int | None = None, progress: bool = True) -> dict:
+    """Trains (or resumes) one combination and writes its final.json; returns its contents."""
+    from activetouch.demo import final_evaluation
+    from activetouch.loop import Run
+    from activetouch.presets import cpu_config
+
+    result_dir, run_dir = combination_dir(out, task, method, seed), combination_dir(runs, task, method, seed)
+    final_path = os.path.join(result_dir, "final.json")
+    if os.path.exists(final_path):
+        with open(final_path) as f:
+            return json.load(f)
+    config = cpu_config(task, method, seed, steps=steps)
+    t0 = time.perf_counter()
+    if os.path.isdir(os.path.join(run_dir, "checkpoints")) and os.listdir(os.path.join(run_dir, "checkpoints")):
+        run = Run.resume(run_dir)
+        if run.config != config.resolved():
+            raise ValueError(f"{run_dir} holds a run of another config; delete it to start again")
+    else:
+        shutil.rmtree(run_dir, ignore_errors=True)
+        run = Run.create(config, run_dir)
+    try:
+        rows = run.train(progress=progress)
+        t_final = time.perf_counter()
+        final = final_evaluation(run, final_episodes)
+        final_s = time.perf_counter() - t_final
+        train_wall = run.counters.wall_s
+    finally:
+        run.close()
+    if final["mae"] is None or not np.isfinite(final["mae"]):
+        raise FloatingPointError(f"{task}/{method}/seed{seed}: final evaluation has no finite MAE "
+                                 f"({final['eval_nan_episodes']} non-finite episodes)")
+    os.makedirs(result_dir, exist_ok=True)
+    shutil.copyfile(run.metrics_path, os.path.join(result_dir, "metrics.jsonl"))
+    out_row = {"task": task, "method": method, "seed": seed, **{k: final[k] for k in FINAL_KEYS},
+               "env_steps": run.counters.env_steps, "wall_s": round(train_wall + final_s, 1),
+               "call_s": round(time.perf_counter() - t0, 1)}
+    with open(final_path + ".tmp", "w") as f:
+        json.dump(out_row, f, indent=1)
+    os.replace(final_path + ".tmp", final_path)  # final.json appears only complete
+    del rows
+    return out_row
+
+
+def _load_finals(out: str) -> list[dict]:
+    finals = []
+    for root, _, files in os.walk(out):
+        if "final.json" in files:
+            with open(os.path.join(root, "final.json")) as f:
+                finals.append(json.load(f))
+    return finals
+
+
+def gap_in_se(a: dict, b: dict) -> float:
+    """(b.mae - a.mae) / sqrt(a.se^2 + b.se^2): how far a lies below b, in standard errors."""
+    return (b["mae"] - a["mae"]) / (a["mae_se"] ** 2 + b["mae_se"] ** 2) ** 0.5
+
+
+def summary_markdown(finals: list[dict]) -> str:
+    """A table per task: per method the MAE over seeds (mean and per seed, +- its 100-episode
+    standard error), the informative-contact rate and wall time; per seed, MPC's gap to random
+    in standard errors and its ratio to hand."""
+    lines = []
+    by_task: dict = {}
+    for f in finals:
+        by_task.setdefault(f["task"], {}).setdefault(f["method"], {})[f["seed"]] = f
+    for task in sorted(by_task):
+        methods = by_task[task]
+        lines += [f"### {task}", "",
+                  "| method | seeds | mean MAE | per seed: MAE +- SE | contact rate | wall s per run |",
+                  "|---|---|---|---|---|---|"]
+        for method in sorted(methods):
+            runs = [methods[method][s] for s in sorted(methods[method])]
+            per_seed = ", ".join(f"{r['mae']:.4f} +- {r['mae_se']:.4f}" for r in runs)
+            contact = [r["contact_rate"] for r in runs if r["contact_rate"] is not None]
+            contact_txt = f"{np.mean(contact):.2f}" if contact else "-"
+            lines.append(f"| {method} | {len(runs)} | {np.mean([r['mae'] for r in runs]):.4f} | {per_seed} | "
+                         f"{contact_txt} | {np.median([r['wall_s'] for r in runs]):.0f} |")
+        mpc = methods.get("mpc", {})
+        verdicts = []
+        for seed in sorted(mpc):
+            parts = [f"seed {seed}:"]
+            if seed in methods.get("random", {}):
+                parts.append(f"mpc below random by {gap_in_se(mpc[seed], methods['random'][seed]):+.1f} SE")
+            if seed in methods.get("hand", {}):
+                parts.append(f"mpc / hand = {mpc[seed]['mae'] / methods['hand'][seed]['mae']:.2f}")
+            verdicts.append(parts[0] + " " + ", ".join(parts[1:]))
+        if verdicts:
+            lines += ["", "; ".join(verdicts)]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_summary(out: str) -> list[str]:
+    """OUT/summary.md and OUT/<task>_curves.png from every final.json under OUT; returns the paths."""
+    from activetouch import plots
+
+    finals = _load_finals(out)
+    written = []
+    path = os.path.join(out, "summary.md")
+    with open(path, "w") as f:
+        episodes = sorted({r["episodes"] for r in finals})
+        f.write(f"# CPU sweep: final evaluations ({'/'.join(map(str, episodes))} fresh episodes per run, the same "
+                "properties for every method of a seed)\n\n"
+                "Written by `make sweep` (activetouch/sweep.py) from the final.json files below this folder. "
+                "MAE in the property's units (height, toppling: m; mass: kg); SE = standard error of the mean "
+                "over the episodes; contact rate = Task.informative_contact.\n\n")
+        f.write(summary_markdown(finals))
+    written.append(path)
+    for task in sorted({f["task"] for f in finals}):
+        dirs = [os.path.dirname(p) for p in _final_paths(out, task)]
+        written.append(plots.plot_mae_curves(dirs, os.path.join(out, f"{task}_curves.png"), ("mae", "contact_rate")))
+    return written
+
+
+def _final_paths(out: str, task: str) -> list[str]:
+    root = os.path.join(out, task)
+    return sorted(os.path.join(r, "final.json") for r, _, files in os.walk(root) if "final.json" in files)
+
+
+def main(argv=None) -> int:
+    from activetouch.presets import CPU_TASKS, METHODS, cpu_config
+
+    p = argparse.ArgumentParser(prog="python -m activetouch.sweep", description=__doc__.split("\n\n")[0])
+    p.add_argument("--tasks", nargs="+", default=list(CPU_TASKS))
+    p.add_argument("--methods", nargs="+", default=list(METHODS))
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--steps", type=int, default=None, help="env steps per run (default: the preset's)")
+    p.add_argument("--out", default=DEFAULT_OUT, help="results folder (default: %(default)s)")
+    p.add_argument("--runs", default=DEFAULT_RUNS, help="checkpoints folder (default: %(default)s)")
+    p.add_argument("--final-episodes", type=int, default=100)
+    args = p.parse_args(argv)
+    for task in args.tasks:  # every config validated before anything compiles
+        for method in args.methods:
+            for seed in args.seeds:
+                cpu_config(task, method, seed, steps=args.steps)
+    combos = [(t, m, s) for t in args.tasks for s in args.seeds for m in args.methods]
+    for i, (task, method, seed) in enumerate(combos, 1):
+        done = os.path.exists(os.path.join(combination_dir(args.out, task, method, seed), "final.json"))
+        print(f"[{i}/{len(combos)}] {task} {method} seed {seed}{' (done, skipped)' if done else ''}", flush=True)
+        row = run_one(task, method, seed, args.out, args.runs, args.final_episodes, args.steps)
+        print(f"    MAE {row['mae']:.4f} +- {row['mae_se']:.4f} (property units, {row['episodes']} episodes), contact rate "
+              f"{row['contact_rate']}, {row['wall_s']:.0f} s", flush=True)
+    for path in write_summary(args.out):
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,49 @@
+"""One CPU run with config overrides, judged like the sweep: train the task's CPU config
+(`activetouch.presets.cpu_config`) with `--config key=value` changes, then evaluate the final
+model on 100 fresh episodes (the same properties for every method of a seed).
+
+    python experiments/ablate.py --task height --method mpc --seed 0 \
+        --config train.loss.open_loop_weight=0.1 --config plan.action_correlation=0.9
+
+Prints one JSON line: the overrides, the final mae, mae_se, contact_rate, final_sigma, the wall
+seconds, and the per-evaluation (env_steps, mae, contact_rate) of the run. Run directories go to
+--runs (default runs/ablate/<name>).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+from activetouch.demo import final_evaluation
+from activetouch.loop import Run
+from activetouch.loop_config import apply_overrides
+from activetouch.presets import cpu_config
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", default="height")
+    p.add_argument("--method", default="mpc")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", action="append", default=[], help="key=value override (repeatable)")
+    p.add_argument("--final-episodes", type=int, default=100)
+    p.add_argument("--runs", default=os.path.join("runs", "ablate"))
+    args = p.parse_args()
+    config = apply_overrides(cpu_config(args.task, args.method, args.seed), args.config)
+    name = "_".join([args.task, args.method, f"seed{args.seed}"] + [o.replace("=", "-") for o in args.config])
+    t0 = time.perf_counter()
+    run = Run.create(config, os.path.join(args.runs, name[:200]))
+    rows = run.train(progress=False)
+    final = final_evaluation(run, args.final_episodes)
+    run.close()
+    print(json.dumps({"task": args.task, "method": args.method, "seed": args.seed, "overrides": args.config,
+                      **{k: final[k] for k in ("mae", "mae_se", "contact_rate", "final_sigma", "episodes")},
+                      "wall_s": round(time.perf_counter() - t0, 1),
+                      "curve": [(r["env_steps"], r["mae"], r["contact_rate"]) for r in rows]}))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,149 @@
+"""Why a planner does (not) seek the informative contact, height task: two measurements.
+
+    python experiments/diagnose_planner.py reach [--horizon 20] [--episodes 192]
+    python experiments/diagnose_planner.py rollout RUN_DIR
+    python experiments/diagnose_planner.py exploit RUN_DIR [--config plan.horizon=30 ...]
+
+reach: candidate action sequences of the planner's distribution (PlanConfig.action_correlation
+rho; the workspace clip on the predicted tip path) executed OPEN LOOP in the real simulator
+from the start pose: the fraction that ever rests on the block's top (Task.informative_contact)
+within the horizon, and the mean lowest tip height, per rho.
+
+rollout: on hand-engineered episodes (the behaviour that reveals the height), does RUN_DIR's
+learned model PREDICT the information in the planner's open-loop rollout? Prints, per episode,
+the real filter's final sigma and the simulated rollout's (belief_log_sigmas: the same actions,
+the world started at the prior latent mean with the TRUE property, no noise), and the peak
+|F/T z| feature of the real and the simulated observations.
+exploit: RUN_DIR's model (e.g. trained on hand-engineered or random episodes) driven by the
+planner on 20 fresh episodes: the MAE, the mean final sigma, the informative-contact rate and
+where the fingertip went. A model that is accurate on its own data but whose plans end far from
+the block with a confident, wrong estimate is being exploited by the planner.
+One JSON line per row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs_mjx
+from activetouch import filter as F
+from activetouch.belief_rollout import RolloutNoise, _world_step, belief_log_sigmas
+from activetouch.demo import demo_config
+from activetouch.loop import Run, obs_features
+from activetouch.mpc import sample_candidates
+from envs_mjx.tasks.height import HeightConfig
+
+FORCE_Z = 9  # feature index of the F/T z force
+
+
+def reach(horizon: int, episodes: int) -> None:
+    env = envs_mjx.make("height", backend="c", batch=episodes, nthread=2)
+    for rho in (0.0, 0.8, 0.9, 0.95):
+        env.reset(jax.random.key(100))
+        cfg = dataclasses.replace(demo_config("mpc"), plan=demo_config().plan.replace(
+            horizon=horizon, action_correlation=rho)).resolved().plan
+        keys = jax.random.split(jax.random.key(7), episodes)
+        tip0 = jnp.asarray(env.tip_pos, jnp.float32)
+        cands = np.asarray(jax.vmap(lambda k, t: sample_candidates(k, cfg, 3, t, num=1)[0])(keys, tip0))
+        tips, qpos = [env.tip_pos.copy()], [env.state[:, 1:1 + env.world.model.nq].copy()]
+        for t in range(horizon):
+            env.step(cands[:, t])
+            tips.append(env.tip_pos.copy())
+            qpos.append(env.state[:, 1:1 + env.world.model.nq].copy())
+        tips = np.stack(tips, 1)
+        hit = env.task.informative_contact(env.world.model, tips, np.stack(qpos, 1), env.prop, env.episode_params)
+        print(json.dumps({"rho": rho, "horizon": horizon, "candidates": episodes,
+                          "reach_top_fraction": round(float(hit.mean()), 3),
+                          "lowest_tip_z_mean_m": round(float(tips[..., 2].min(1).mean()), 3)}), flush=True)
+    env.close()
+
+
+def rollout(run_dir: str, episodes: int = 8) -> None:
+    run = Run.resume(run_dir)
+    params, rest = run.state.params, jnp.asarray(run.rest_obs)
+    run.close()
+    c = params.config
+    n = c.latent_dim
+    env = envs_mjx.make("height", backend="c", batch=episodes, nthread=1)
+    env.reset(jax.random.key(5))
+    filt = jax.jit(jax.vmap(F.filter_step, in_axes=(None, 0, 0, 0)))
+    b = jax.tree.map(lambda x: jnp.broadcast_to(x, (episodes,) + x.shape), F.initial_belief(params))
+    acts, feats = [], []
+    for _ in range(env.world.episode_steps):
+        a = env.executed_action(env.policy()).astype(np.float32)
+        f = obs_features(jnp.asarray(env.step(a), jnp.float32), rest)
+        b = filt(params, b, jnp.asarray(a), f)
+        acts.append(a)
+        feats.append(np.asarray(f))
+    acts, feats = jnp.asarray(np.stack(acts, 1)), np.stack(feats, 1)
+    real_sigma = np.asarray(F.property_mean_std(params, b)[1])
+    T = acts.shape[1]
+    zero = RolloutNoise(process=jnp.zeros((T, n + 1)), obs=jnp.zeros((T, c.obs_dim)))
+    b0 = F.initial_belief(params)
+    m = (jnp.asarray(env.prop, jnp.float32) - c.property_low) / c.property_range
+    x0 = jnp.concatenate([jnp.broadcast_to(b0.mean[:n], (episodes, n)), m[:, None]], 1)
+
+    def world(x, actions):
+        def step(carry, a):
+            s, mm, o = _world_step(params, c.property_eps, carry[0], carry[1], a, jnp.zeros(n + 1), jnp.zeros(c.obs_dim))
+            return (s, mm), o
+        return jax.lax.scan(step, (x[:n], x[n]), actions)[1]
+
+    sim_sigma = c.property_range * np.exp(np.asarray(jax.jit(jax.vmap(
+        lambda x, a: belief_log_sigmas(params, b0, x, a, zero)))(x0, acts)))
+    sim_obs = np.asarray(jax.jit(jax.vmap(world))(x0, acts))
+    for i in np.argsort(env.prop):
+        print(json.dumps({"height_m": round(float(env.prop[i]), 3),
+                          "real_filter_final_sigma_m": round(float(real_sigma[i]), 4),
+                          "simulated_final_sigma_m": round(float(sim_sigma[i, -1]), 4),
+                          "real_peak_force_z_feature": round(float(np.abs(feats[i, :, FORCE_Z]).max()), 2),
+                          "simulated_peak_force_z_feature": round(float(np.abs(sim_obs[i, :, FORCE_Z]).max()), 2)}))
+    env.close()
+
+
+def exploit(run_dir: str, overrides: list[str], episodes: int = 20) -> None:
+    from activetouch.loop import Collector, evaluate_episodes
+    from activetouch.loop_config import apply_overrides
+
+    run = Run.resume(run_dir)
+    config = apply_overrides(dataclasses.replace(run.config, method="mpc"), overrides).resolved()
+    collector = Collector(config, episodes, run.rest_obs)
+    collected = collector(run.state.params, jax.random.key(123))
+    row, _, _ = evaluate_episodes(run.state.params, collected)
+    collector.close()
+    run.close()
+    tip = collected.tip
+    c = HeightConfig()
+    (cx, cy), (hx, hy) = c.block_xy_m, c.block_half_xy_m
+    above = (np.abs(tip[..., 0] - cx) < hx) & (np.abs(tip[..., 1] - cy) < hy)
+    print(json.dumps({"run": run_dir, "trained_by": run.config.method, "overrides": overrides,
+                      "mae_m": round(row["mae"], 4), "final_sigma_m": round(row["final_sigma"], 4),
+                      "contact_rate": row["contact_rate"], "final_tip_mean_m": tip[:, -1].mean(0).round(3).tolist(),
+                      "lowest_tip_z_mean_m": round(float(tip[..., 2].min(1).mean()), 3),
+                      "steps_above_block_fraction": round(float(above.mean()), 3)}))
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="what", required=True)
+    r = sub.add_parser("reach")
+    r.add_argument("--horizon", type=int, default=20)
+    r.add_argument("--episodes", type=int, default=192)
+    o = sub.add_parser("rollout")
+    o.add_argument("run_dir")
+    e = sub.add_parser("exploit")
+    e.add_argument("run_dir")
+    e.add_argument("--config", action="append", default=[], help="override of the planner's config, key=value")
+    args = parser.parse_args()
+    if args.what == "reach":
+        reach(args.horizon, args.episodes)
+    elif args.what == "rollout":
+        rollout(args.run_dir)
+    else:
+        exploit(args.run_dir, args.config)

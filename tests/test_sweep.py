@@ -1,0 +1,38 @@
+"""`make sweep` (activetouch/sweep.py): the summary's verdicts, skipping finished combinations,
+bad arguments refused before anything compiles."""
+
+import json
+
+import pytest
+
+from activetouch import sweep
+
+
+def _final(task, method, seed, mae, se, contact=0.5):
+    return {"task": task, "method": method, "seed": seed, "mae": mae, "mae_se": se, "mae_std": se * 10,
+            "episodes": 100, "eval_nan_episodes": 0, "contact_rate": contact, "final_sigma": 0.01,
+            "env_steps": 16000, "wall_s": 100.0}
+
+
+def test_summary_gives_the_gap_to_random_in_standard_errors_and_the_ratio_to_hand():
+    finals = [_final("height", "mpc", 0, 0.010, 0.001), _final("height", "random", 0, 0.014, 0.001),
+              _final("height", "hand", 0, 0.005, 0.0005, contact=1.0)]
+    assert sweep.gap_in_se(finals[0], finals[1]) == pytest.approx(0.004 / 2 ** 0.5 / 0.001)
+    text = sweep.summary_markdown(finals)
+    assert "### height" in text and "| mpc | 1 | 0.0100 |" in text and "| hand | 1 | 0.0050 |" in text
+    assert "seed 0: mpc below random by +2.8 SE, mpc / hand = 2.00" in text
+
+
+def test_a_finished_combination_is_skipped(tmp_path):
+    d = tmp_path / "height" / "mpc" / "seed0"
+    d.mkdir(parents=True)
+    (d / "final.json").write_text(json.dumps(_final("height", "mpc", 0, 0.01, 0.001)))
+    row = sweep.run_one("height", "mpc", 0, str(tmp_path), str(tmp_path / "runs"))
+    assert row["mae"] == 0.01 and not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("argv,message", [(["--tasks", "cube"], "task 'cube'"),
+                                          (["--methods", "greedy"], "method 'greedy'")])
+def test_bad_arguments_fail_in_one_line_before_compiling(argv, message):
+    with pytest.raises(ValueError, match=message):
+        sweep.main(argv + ["--out", "/nonexistent/x"])
