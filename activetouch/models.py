@@ -241,7 +241,7 @@ def init_params(key: jax.Array, config: ModelConfig = ModelConfig()) -> Params:
     model = WorldModel(config, rngs=nnx.Rngs(params=key))
     if config.zero_property_input:  # row 0 of the input kernel multiplies m (_gru_input)
         kernel = model.dynamics.input_gates.kernel
-        kernel.value = kernel.value.at[0].set(0.0)
+        kernel[...] = kernel[...].at[0].set(0.0)
     graphdef, state = nnx.split(model)
     return Params(state=state, graphdef=graphdef, config=config)
 
