@@ -2,6 +2,7 @@
 
     python experiments/diagnose_planner.py reach [--horizon 20] [--episodes 192]
     python experiments/diagnose_planner.py rollout RUN_DIR
+    python experiments/diagnose_planner.py mixed OUT_DIR [--config train.loss.alpha=0.01 ...]
     python experiments/diagnose_planner.py exploit RUN_DIR [--config plan.horizon=30 ...]
 
 reach: candidate action sequences of the planner's distribution (PlanConfig.action_correlation
@@ -14,6 +15,10 @@ learned model PREDICT the information in the planner's open-loop rollout? Prints
 the real filter's final sigma and the simulated rollout's (belief_log_sigmas: the same actions,
 the world started at the prior latent mean with the TRUE property, no noise), and the peak
 |F/T z| feature of the real and the simulated observations.
+mixed: trains the demo config on hand-engineered and random iterations alternately (16k env
+steps) into OUT_DIR, then prints its MAE on 10 hand-policy evaluation episodes: a model that has
+seen the informative contact in half its data and the rest of the box in the other half.
+
 exploit: RUN_DIR's model (e.g. trained on hand-engineered or random episodes) driven by the
 planner on 20 fresh episodes: the MAE, the mean final sigma, the informative-contact rate and
 where the fingertip went. A model that is accurate on its own data but whose plans end far from
@@ -107,6 +112,26 @@ def rollout(run_dir: str, episodes: int = 8) -> None:
     env.close()
 
 
+def mixed(out_dir: str, overrides: list[str]) -> None:
+    from activetouch.loop import Collector
+    from activetouch.loop_config import apply_overrides
+
+    config = apply_overrides(demo_config("hand", 0), overrides)
+    run = Run.create(config, out_dir)
+    hand = run.collector
+    random = Collector(dataclasses.replace(run.config, method="random"), config.batch, run.rest_obs)
+    while run.counters.iteration < config.iterations:
+        run._collector = hand if run.counters.iteration % 2 == 0 else random
+        run.step()
+        run.save()
+    run._collector = hand
+    row, _ = run.evaluate()
+    random.close()
+    run.close()
+    print(json.dumps({"run": out_dir, "overrides": overrides, "hand_episodes_mae_m": round(row["mae"], 4),
+                      "final_sigma_m": round(row["final_sigma"], 4)}))
+
+
 def exploit(run_dir: str, overrides: list[str], episodes: int = 20) -> None:
     from activetouch.loop import Collector, evaluate_episodes
     from activetouch.loop_config import apply_overrides
@@ -137,6 +162,9 @@ if __name__ == "__main__":
     r.add_argument("--episodes", type=int, default=192)
     o = sub.add_parser("rollout")
     o.add_argument("run_dir")
+    x = sub.add_parser("mixed")
+    x.add_argument("out_dir")
+    x.add_argument("--config", action="append", default=[], help="override of the demo config, key=value")
     e = sub.add_parser("exploit")
     e.add_argument("run_dir")
     e.add_argument("--config", action="append", default=[], help="override of the planner's config, key=value")
@@ -145,5 +173,7 @@ if __name__ == "__main__":
         reach(args.horizon, args.episodes)
     elif args.what == "rollout":
         rollout(args.run_dir)
+    elif args.what == "mixed":
+        mixed(args.out_dir, args.config)
     else:
         exploit(args.run_dir, args.config)
