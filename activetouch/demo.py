@@ -34,9 +34,14 @@ def _table(rows_by_method: dict) -> str:
     return "\n".join(lines)
 
 
+def gap_in_se(a: dict, b: dict) -> float:
+    """(b.mae - a.mae) / sqrt(a.mae_se^2 + b.mae_se^2): how far a lies below b, in standard errors."""
+    return (b["mae"] - a["mae"]) / (a["mae_se"] ** 2 + b["mae_se"] ** 2) ** 0.5
+
+
 def _final_line(finals: dict) -> str:
     m, r = finals["mpc"], finals["random"]
-    gap = (r["mae"] - m["mae"]) / (m["mae_se"] ** 2 + r["mae_se"] ** 2) ** 0.5
+    gap = gap_in_se(m, r)
     verdict = "below" if m["mae"] < r["mae"] else "NOT below"
     nan = sum(f["eval_nan_episodes"] for f in finals.values())
     return (f"final evaluation, {m['episodes']} fresh episodes each: mpc {m['mae']:.4f} +- {m['mae_se']:.4f} m, "

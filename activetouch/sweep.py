@@ -22,6 +22,8 @@ import time
 
 import numpy as np
 
+from activetouch.demo import gap_in_se
+
 DEFAULT_OUT = os.path.join("experiments", "results", "cpu")
 DEFAULT_RUNS = os.path.join("runs", "sweep")
 FINAL_KEYS = ("mae", "mae_se", "mae_std", "episodes", "eval_nan_episodes", "contact_rate", "final_sigma")
@@ -53,7 +55,7 @@ def run_one(task: str, method: str, seed: int, out: str, runs: str, final_episod
         shutil.rmtree(run_dir, ignore_errors=True)
         run = Run.create(config, run_dir)
     try:
-        rows = run.train(progress=progress)
+        run.train(progress=progress)
         t_final = time.perf_counter()
         final = final_evaluation(run, final_episodes)
         final_s = time.perf_counter() - t_final
@@ -71,7 +73,6 @@ def run_one(task: str, method: str, seed: int, out: str, runs: str, final_episod
     with open(final_path + ".tmp", "w") as f:
         json.dump(out_row, f, indent=1)
     os.replace(final_path + ".tmp", final_path)  # final.json appears only complete
-    del rows
     return out_row
 
 
@@ -82,11 +83,6 @@ def _load_finals(out: str) -> list[dict]:
             with open(os.path.join(root, "final.json")) as f:
                 finals.append(json.load(f))
     return finals
-
-
-def gap_in_se(a: dict, b: dict) -> float:
-    """(b.mae - a.mae) / sqrt(a.se^2 + b.se^2): how far a lies below b, in standard errors."""
-    return (b["mae"] - a["mae"]) / (a["mae_se"] ** 2 + b["mae_se"] ** 2) ** 0.5
 
 
 def summary_markdown(finals: list[dict]) -> str:
@@ -141,14 +137,9 @@ def write_summary(out: str) -> list[str]:
         f.write(summary_markdown(finals))
     written.append(path)
     for task in sorted({f["task"] for f in finals}):
-        dirs = [os.path.dirname(p) for p in _final_paths(out, task)]
+        dirs = sorted(combination_dir(out, f["task"], f["method"], f["seed"]) for f in finals if f["task"] == task)
         written.append(plots.plot_mae_curves(dirs, os.path.join(out, f"{task}_curves.png"), ("mae", "contact_rate")))
     return written
-
-
-def _final_paths(out: str, task: str) -> list[str]:
-    root = os.path.join(out, task)
-    return sorted(os.path.join(r, "final.json") for r, _, files in os.walk(root) if "final.json" in files)
 
 
 def main(argv=None) -> int:
@@ -180,4 +171,10 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    import sys
+
+    try:
+        raise SystemExit(main())
+    except ValueError as e:  # a bad task, method or config: one line, nothing compiled
+        print(f"activetouch.sweep: error: {e}", file=sys.stderr)
+        raise SystemExit(2)
