@@ -26,7 +26,7 @@ def episode_model_overrides(task, model, saved, episode: int) -> dict:
     prop = jnp.float32(saved["truth"][episode])
     drawn = {k[len(EPISODE_PARAM_PREFIX):]: jnp.asarray(saved[k][episode]) for k in saved.files
              if k.startswith(EPISODE_PARAM_PREFIX)}
-    return task.model_overrides(model, prop, drawn) if drawn else task.model_overrides(model, prop)
+    return task.model_overrides(model, prop, drawn)
 
 
 def _frames(npz_path: str, episode: int, every: int, width: int, height: int) -> list[np.ndarray]:

@@ -12,11 +12,11 @@ from envs_mjx.demo import demo_rollout
 from envs_mjx.gym import register as register_gym
 from envs_mjx.registry import BACKENDS, make
 from envs_mjx.robot import RobotConfig
-from envs_mjx.tasks.base import TASK_MODULES, Task, TaskConfig, register_task, task_names
+from envs_mjx.tasks.base import TASKS, Task, TaskConfig, register_task, task_names
 
 _LAZY = {"MjxEnv": "envs_mjx.mjx_env", "State": "envs_mjx.mjx_env", "CBatchEnv": "envs_mjx.c_env"}
 
-__all__ = ["BACKENDS", "CBatchEnv", "MjxEnv", "RobotConfig", "State", "TASK_MODULES", "Task",
+__all__ = ["BACKENDS", "CBatchEnv", "MjxEnv", "RobotConfig", "State", "TASKS", "Task",
            "TaskConfig", "demo_rollout", "make", "register_gym", "register_task", "task_names"]
 
 

@@ -65,30 +65,20 @@ class Episode(NamedTuple):
 
 
 def draw_episode(world: World, key: jax.Array) -> Episode:
-    """One episode's randomisation (pure JAX; both backends vmap it over the batch's keys).
-
-    The task's params reach model_overrides / place_objects only if it drew any (tasks.base, 3-5)."""
+    """One episode's randomisation (pure JAX; both backends vmap it over the batch's keys)."""
     m = world.model
     k_prop, k_place = jax.random.split(key)
     prop, params = world.task.sample_episode(k_prop)
     prop = jnp.asarray(prop, jnp.float32)
     params = {k: jnp.asarray(v, jnp.float32) for k, v in params.items()}
-    extra = (params,) if params else ()
-    overrides = {k: jnp.asarray(v, jnp.float32) for k, v in world.task.model_overrides(m, prop, *extra).items()}
+    overrides = {k: jnp.asarray(v, jnp.float32) for k, v in world.task.model_overrides(m, prop, params).items()}
     qpos = jnp.asarray(m.qpos0, jnp.float32).at[:7].set(jnp.asarray(world.start_qpos_arm, jnp.float32))
     mocap_pos = jnp.asarray(m.body_pos[m.body_mocapid >= 0][np.argsort(m.body_mocapid[m.body_mocapid >= 0])],
                             jnp.float32).reshape(m.nmocap, 3)
     mocap_quat = jnp.asarray(m.body_quat[m.body_mocapid >= 0][np.argsort(m.body_mocapid[m.body_mocapid >= 0])],
                              jnp.float32).reshape(m.nmocap, 4)
-    qpos, mocap_pos, mocap_quat = world.task.place_objects(m, k_place, prop, qpos, mocap_pos, mocap_quat, *extra)
+    qpos, mocap_pos, mocap_quat = world.task.place_objects(m, k_place, prop, qpos, mocap_pos, mocap_quat, params)
     return Episode(prop, params, overrides, qpos, mocap_pos, mocap_quat)
-
-
-def sample_episode(world: World, key: jax.Array):
-    """`draw_episode` without the episode parameters (the original 5-tuple):
-    (prop, overrides, qpos, mocap_pos, mocap_quat)."""
-    e = draw_episode(world, key)
-    return e.prop, e.overrides, e.qpos, e.mocap_pos, e.mocap_quat
 
 
 def workspace_box(task_config, robot: RobotConfig) -> tuple[tuple[float, ...], tuple[float, ...]]:

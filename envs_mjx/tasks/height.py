@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 
 from envs_mjx.tasks.base import (FINGER_GEOM, FINGER_RADIUS_M, TABLE_TOP_Z, Task, TaskConfig,
-                                 body_id, register_task)
+                                 body_id)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,7 +64,6 @@ HEIGHT_REAL_ROBOT = HeightConfig(property_range=(0.27, 0.34), start_tip_pos_m=(0
                                  workspace_high_m=(0.65, 0.12, 0.40))
 
 
-@register_task
 class HeightTask(Task):
     name = "height"
     property_name = "height_m"
@@ -82,7 +81,8 @@ class HeightTask(Task):
         mu = self.config.friction
         return f'<pair geom1="{FINGER_GEOM}" geom2="block" friction="{mu} {mu} 0.005 0.0001 0.0001"/>'
 
-    def model_overrides(self, model: mujoco.MjModel, prop: jax.Array) -> dict[str, jax.Array]:
+    def model_overrides(self, model: mujoco.MjModel, prop: jax.Array,
+                        episode_params: dict[str, jax.Array] | None = None) -> dict[str, jax.Array]:
         """Block top at `prop` m above the table: body_pos of the block = top - half height."""
         b = body_id(model, "block")
         z = TABLE_TOP_Z + prop - self.config.block_half_height_m
@@ -107,7 +107,6 @@ class HeightTask(Task):
         return (inside & on_top).any(axis=1)
 
 
-@register_task
 class HeightRealRobotTask(HeightTask):
     """The paper's real-robot preset: platform top uniform in [0.27, 0.34] m."""
 

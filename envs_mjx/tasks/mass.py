@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 
 from envs_mjx.tasks.base import (FINGER_GEOM, FINGER_RADIUS_M, TABLE_GEOM, TABLE_TOP_Z, Task,
-                                 TaskConfig, body_id, joint_qpos_slice, register_task)
+                                 TaskConfig, body_id, joint_qpos_slice)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,7 +60,6 @@ class MassConfig(TaskConfig):
             raise ValueError(f"push_height_m must lie between the finger radius and the cube top, got {self.push_height_m}")
 
 
-@register_task
 class MassTask(Task):
     name = "mass"
     property_name = "mass_kg"
@@ -82,7 +81,8 @@ class MassTask(Task):
         return (f'<pair geom1="{FINGER_GEOM}" geom2="cube" friction="{c.finger_cube_friction} {c.finger_cube_friction} 0.005 0.0001 0.0001"/>'
                 f'<pair geom1="cube" geom2="{TABLE_GEOM}" friction="{c.cube_table_friction} {c.cube_table_friction} 0.005 0.0001 0.0001"/>')
 
-    def model_overrides(self, model: mujoco.MjModel, prop: jax.Array) -> dict[str, jax.Array]:
+    def model_overrides(self, model: mujoco.MjModel, prop: jax.Array,
+                        episode_params: dict[str, jax.Array] | None = None) -> dict[str, jax.Array]:
         """Cube mass `prop` (kg): body_mass, body_inertia, body_subtreemass, *_invweight0."""
         b = body_id(model, "cube")
         dofs = np.arange(model.body_dofadr[b], model.body_dofadr[b] + model.body_dofnum[b])

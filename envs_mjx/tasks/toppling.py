@@ -40,7 +40,7 @@ import numpy as np
 
 from envs_mjx.tasks import toppling_physics as tp
 from envs_mjx.tasks.base import (FINGER_GEOM, FINGER_RADIUS_M, TABLE_GEOM, TABLE_TOP_Z, Task,
-                                 TaskConfig, joint_qpos_slice, register_task)
+                                 TaskConfig, joint_qpos_slice)
 
 UPRIGHT_BODY, FOOT_BODY = "lobject", "lobject_foot_body"
 UPRIGHT_GEOM, FOOT_GEOM = "lobject_upright", "lobject_foot"
@@ -177,7 +177,6 @@ def _canonical_params(c: TopplingConfig, toppling_height_m) -> dict:
             "total_mass_kg": xp.full_like(h, float(np.mean(c.total_mass_range_kg)))}
 
 
-@register_task
 class TopplingTask(Task):
     name = "toppling"
     property_name = "toppling_height_m"
