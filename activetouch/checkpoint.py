@@ -105,7 +105,8 @@ def restore_run(directory: str, step: int | None = None, sharding=None, with_buf
     recomputed (module doc); `with_buffer=False` (evaluation only) restores no buffer at all."""
     from activetouch.data import Dataset, replay_beliefs
     from activetouch.filter import Belief
-    from activetouch.loop_config import LoopConfig, buffer_shapes, config_from_dict
+    from activetouch.data import buffer_shapes
+    from activetouch.loop_config import LoopConfig, config_from_dict
     from activetouch.models import init_params
     from activetouch.train import init_train_state
 

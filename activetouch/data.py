@@ -165,3 +165,37 @@ def sample_batch(dataset: Dataset, key, batch_size: int, seq_len: int, num_episo
         property=dataset.property[episode],
         belief0=Belief(mean=dataset.beliefs.mean[episode, slot], cov=dataset.beliefs.cov[episode, slot]),
     )
+
+
+# ------------------------------------------------------------------------------------------------
+# The loop's replay buffer: a Dataset filled FIFO with collected episodes
+
+
+def buffer_shapes(config) -> dict[str, tuple[int, ...]]:
+    """Shapes of the replay buffer's arrays: obs, actions, property, belief mean and cov."""
+    c, E, T = config.model, config.buffer_episodes, config.horizon
+    n1 = c.state_dim
+    return {"obs": (E, T, c.obs_dim), "actions": (E, T, c.action_dim), "property": (E,),
+            "mean": (E, T + 1, n1), "cov": (E, T + 1, n1, n1)}
+
+
+def empty_buffer(config) -> Dataset:
+    """A Dataset of `buffer_episodes` zero rows (filled FIFO; `filled` rows are valid)."""
+    z = {k: jnp.zeros(shape, jnp.float32) for k, shape in buffer_shapes(config).items()}
+    return Dataset(obs=z["obs"], actions=z["actions"], property=z["property"],
+                   beliefs=Belief(mean=z["mean"], cov=z["cov"]))
+
+
+def write_episodes(buffer: Dataset, episodes, cursor: int) -> tuple[Dataset, int, int]:
+    """Writes the FINITE episodes at rows cursor, cursor+1, ... (mod capacity).
+    Returns (buffer, new cursor, number written)."""
+    keep = np.flatnonzero(episodes.finite)
+    if keep.size == 0:
+        return buffer, cursor, 0
+    rows = (cursor + np.arange(keep.size)) % buffer.n_episodes
+    put = lambda dst, src: dst.at[rows].set(jnp.asarray(src[keep], dst.dtype))  # noqa: E731
+    buffer = Dataset(obs=put(buffer.obs, episodes.obs), actions=put(buffer.actions, episodes.actions),
+                     property=put(buffer.property, episodes.prop),
+                     beliefs=Belief(mean=put(buffer.beliefs.mean, episodes.mean),
+                                      cov=put(buffer.beliefs.cov, episodes.cov)))
+    return buffer, cursor + int(keep.size), int(keep.size)

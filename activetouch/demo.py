@@ -54,10 +54,11 @@ def final_evaluation(run, episodes: int, return_episodes: bool = False):
     """MAE (physical units) of `run`'s current estimator and controller on `episodes` episodes drawn
     from a key that depends only on the seed (the same properties for every method): a dict with
     mae, mae_std, mae_se (standard error of the mean), contact_rate, final_sigma,
-    eval_nan_episodes, episodes; with return_episodes, also the collected `loop.Episodes`."""
+    eval_nan_episodes, episodes; with return_episodes, also the collected `collect.Episodes`."""
     import jax
 
-    from activetouch.loop import Collector, evaluate_episodes
+    from activetouch.collect import Collector
+    from activetouch.metrics import evaluate_episodes
 
     config = run.config
     collector = Collector(config, episodes, run.rest_obs)

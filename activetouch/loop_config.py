@@ -10,11 +10,16 @@ import math
 from dataclasses import dataclass
 
 from activetouch.config import ModelConfig, TrainConfig
+from activetouch.controllers import CONTROLLERS
 from activetouch.mpc import PlanConfig
 
-METHODS = ("mpc", "hand", "random", "td3")
 BACKENDS = ("c", "mjx")
 MATMUL_PRECISIONS = ("default", "high", "highest")
+
+
+def methods() -> tuple[str, ...]:
+    """The loop's controllers (activetouch.controllers.CONTROLLERS), and TD3 (activetouch.baselines.td3)."""
+    return (*CONTROLLERS, "td3")
 
 
 @dataclass(frozen=True)
@@ -69,8 +74,8 @@ class LoopConfig:
         if not (isinstance(self.explore_episodes, int) and 0 <= self.explore_episodes < self.batch):
             raise ValueError(f"LoopConfig.explore_episodes must be an int in [0, batch={self.batch}), "
                              f"got {self.explore_episodes!r}")
-        if self.method not in METHODS:
-            raise ValueError(f"LoopConfig.method: unknown method {self.method!r}; valid: {', '.join(METHODS)}")
+        if self.method not in methods():
+            raise ValueError(f"LoopConfig.method: unknown method {self.method!r}; valid: {', '.join(methods())}")
         if self.backend not in BACKENDS:
             raise ValueError(f"LoopConfig.backend: unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}")
         for name in ("steps", "seed", "eval_every", "eval_episodes", "batch", "train_steps", "refresh_every",
@@ -118,14 +123,6 @@ class LoopConfig:
             plan = plan.replace(workspace_low_m=low, workspace_high_m=high)
         return dataclasses.replace(self, model=self.model.replace(property_low=float(lo), property_high=float(hi)),
                                    plan=plan)
-
-
-def buffer_shapes(config: LoopConfig) -> dict[str, tuple[int, ...]]:
-    """Shapes of the replay buffer's arrays: obs, actions, property, belief mean and cov."""
-    c, E, T = config.model, config.buffer_episodes, config.horizon
-    n1 = c.state_dim
-    return {"obs": (E, T, c.obs_dim), "actions": (E, T, c.action_dim), "property": (E,),
-            "mean": (E, T + 1, n1), "cov": (E, T + 1, n1, n1)}
 
 
 def _task_default_steps(task: str) -> int:

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 REQUIRED = {"env_steps": int, "mae": (float, type(None)), "mae_std": (float, type(None)), "wall_s": (float, int),
             "task": str, "method": str, "seed": int}
 # Compared between an interrupted-and-resumed run and an uninterrupted one (all but timing).
@@ -49,3 +51,44 @@ def validate_row(row: dict) -> dict:
 def comparable(row: dict) -> dict:
     """The row without its timing fields (for exact-resume comparisons)."""
     return {k: v for k, v in row.items() if k not in NONDETERMINISTIC}
+
+
+def contact_rate(episodes, rows=None) -> float | None:
+    """Fraction of episodes (of `rows`, default all) with the informative contact; None if the
+    task defines none or no row is given."""
+    if episodes.informative is None:
+        return None
+    hits = episodes.informative if rows is None else episodes.informative[rows]
+    return float(np.mean(hits)) if hits.size else None
+
+
+def evaluate_episodes(params, episodes) -> tuple[dict, dict, tuple]:
+    """Metrics of evaluation episodes (NaN episodes counted, never averaged).
+
+    mae: mean |final estimate - truth| (physical units); mae_std: its std over episodes;
+    mae_curve: f[T+1] MAE at every step; nll: mean -log N(truth | final mean, final sigma)
+    (physical units); final_sigma: mean final sigma (physical units); contact_rate: fraction of
+    the episodes with the task's informative contact (None where the task defines none);
+    per-episode final estimate, sigma and truth. episodes: activetouch.collect.Episodes."""
+    import jax.numpy as jnp
+
+    from activetouch import filter as F
+
+    mean, std = F.property_mean_std(params, F.Belief(jnp.asarray(episodes.mean), jnp.asarray(episodes.cov)))
+    mean, std = np.asarray(mean, np.float64), np.asarray(std, np.float64)
+    ok = episodes.finite & np.isfinite(mean).all(1) & np.isfinite(std).all(1) & (std > 0).all(1)
+    truth = episodes.prop.astype(np.float64)
+    err = np.abs(mean - truth[:, None])
+    nll = 0.5 * ((mean[:, -1] - truth) / std[:, -1]) ** 2 + np.log(std[:, -1]) + 0.5 * math.log(2 * math.pi)
+    g = ok.nonzero()[0]
+    row = {
+        "mae": float(err[g, -1].mean()) if g.size else None,
+        "mae_std": float(err[g, -1].std()) if g.size else None,
+        "mae_curve": err[g].mean(0).round(6).tolist() if g.size else None,
+        "nll": float(nll[g].mean()) if g.size else None,
+        "final_sigma": float(std[g, -1].mean()) if g.size else None,
+        "contact_rate": contact_rate(episodes, g),
+        "eval_nan_episodes": int((~ok).sum()),
+    }
+    per_episode = {"estimate": mean[:, -1], "sigma": std[:, -1], "truth": truth, "finite": ok}
+    return row, per_episode, (mean, std)

@@ -8,11 +8,12 @@ a comment says so.
 from __future__ import annotations
 
 from activetouch.config import LossConfig, ModelConfig, TrainConfig
+from activetouch.controllers import CONTROLLERS
 from activetouch.loop_config import LoopConfig
 from activetouch.mpc import PlanConfig
 
 CPU_TASKS = ("height", "mass", "toppling")
-METHODS = ("mpc", "hand", "random")
+METHODS = tuple(CONTROLLERS)
 CPU_STEPS = 16_000  # env steps per run (one demo run: 20 iterations of 16 episodes x 50 steps)
 
 

@@ -14,7 +14,7 @@ import sys
 
 import numpy as np
 
-EPISODE_PARAM_PREFIX = "episode_param_"  # keys of loop.Episodes.episode_params in a saved eval_*.npz
+EPISODE_PARAM_PREFIX = "episode_param_"  # keys of collect.Episodes.episode_params in a saved eval_*.npz
 
 
 def episode_model_overrides(task, model, saved, episode: int) -> dict:

@@ -40,7 +40,8 @@ import envs_mjx
 from activetouch import filter as F
 from activetouch.belief_rollout import RolloutNoise, _world_step, belief_log_sigmas
 from activetouch.demo import demo_config
-from activetouch.loop import Run, obs_features
+from activetouch.collect import obs_features
+from activetouch.loop import Run
 from activetouch.mpc import sample_candidates
 from envs_mjx.tasks.height import HeightConfig
 
@@ -113,7 +114,7 @@ def rollout(run_dir: str, episodes: int = 8) -> None:
 
 
 def mixed(out_dir: str, overrides: list[str]) -> None:
-    from activetouch.loop import Collector
+    from activetouch.collect import Collector
     from activetouch.loop_config import apply_overrides
 
     config = apply_overrides(demo_config("hand", 0), overrides)
@@ -133,7 +134,8 @@ def mixed(out_dir: str, overrides: list[str]) -> None:
 
 
 def exploit(run_dir: str, overrides: list[str], episodes: int = 20) -> None:
-    from activetouch.loop import Collector, evaluate_episodes
+    from activetouch.collect import Collector
+    from activetouch.metrics import evaluate_episodes
     from activetouch.loop_config import apply_overrides
 
     run = Run.resume(run_dir)

@@ -11,8 +11,11 @@ import pytest
 
 from activetouch import filter as F
 from activetouch.config import ModelConfig, TrainConfig
-from activetouch.loop import (Collector, Episodes, LoopConfig, Run, apply_overrides, config_from_dict,
-                              config_to_dict, empty_buffer, evaluate_episodes, rest_observation, write_episodes)
+from activetouch.collect import Collector, Episodes, rest_observation
+from activetouch.data import empty_buffer, write_episodes
+from activetouch.loop import Run
+from activetouch.loop_config import LoopConfig, apply_overrides, config_from_dict, config_to_dict
+from activetouch.metrics import evaluate_episodes
 from activetouch.models import init_params
 from activetouch.mpc import PlanConfig
 
@@ -174,11 +177,11 @@ def test_overrides_parse_types_and_name_the_bad_field():
 def test_mjx_epoch_is_one_compiled_scan(tiny):
     """The MJX collector is a single jitted function whose time loop is one lax.scan of length T
     (traced only here; the slow test below runs it)."""
-    from activetouch.loop import _compiled
+    from activetouch.collect import _compiled
 
     config, params, rest = tiny
     config = dataclasses.replace(config, backend="mjx")
-    _, _, mjx_fn, _ = _compiled(config, 2)
+    mjx_fn = _compiled(config, 2).collect_mjx
     jaxpr = jax.make_jaxpr(mjx_fn)(params, jax.random.key(0), jax.random.key(1), jnp.asarray(rest))
     eqns = jaxpr.jaxpr.eqns
     assert len(eqns) == 1 and eqns[0].primitive.name in ("jit", "pjit")  # one compiled call
@@ -213,12 +216,13 @@ def test_demo_beats_the_random_policy_plus_estimator(tmp_path):
 
 def test_random_controller_accepts_a_cem_plan_config():
     """The random baseline shares the run's PlanConfig; a CEM config must not break its one-step draw."""
-    from activetouch.loop import make_controller
+    from activetouch.controllers import ObsInput, make_controller
 
     config = dataclasses.replace(TINY, method="random", plan=PlanConfig(num_candidates=8, horizon=3, cem_iterations=2))
-    act = make_controller(config.resolved(), task=None)
-    memory = jnp.zeros((config.plan.horizon, 3))  # the controller's state (row 0: the walk's last value)
-    action, _ = act(None, None, jax.random.key(0), jnp.array([0.5, 0.0, 0.1]), 0, None, memory)
+    controller = make_controller(config.resolved(), task=None)
+    carry = controller.init(1)[0]  # the controller's state (the walk's last value)
+    seen = ObsInput(jnp.array([0.5, 0.0, 0.1]), 0, None)
+    action, _ = controller.act(None, None, seen, carry, jax.random.key(0))
     assert action.shape == (3,) and bool(jnp.all(jnp.abs(action) <= config.plan.action_limit_m + 1e-6))
 
 

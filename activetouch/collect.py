@@ -1,0 +1,237 @@
+"""Collecting episodes: `batch` episodes of T steps with any controller (activetouch.controllers),
+the belief estimated while acting, and the observation features the filter sees.
+
+    collector = Collector(config, batch, rest_observation(config))
+    episodes = collector(params, key)             # Episodes (numpy)
+
+Backends: "mjx", the whole epoch as ONE compiled lax.scan of (controller, env step, filter);
+"c", a host loop of jitted controller and filter between C-MuJoCo physics steps. Observations
+enter the filter through a fixed feature map, `asinh((obs - rest) / scale)` (rest: the robot's
+reset observation; scale: 0.1 rad, 5 N, 0.5 N m), so that contact forces of hundreds of newtons
+stay O(1) for the learned observation model.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from dataclasses import dataclass, field
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from activetouch import filter as F
+from activetouch.controllers import ObsInput, make_controller
+from activetouch.loop_config import LoopConfig
+from envs_mjx.world import executed_action
+
+# Feature-map scales per observation block: 7 joint angles (rad), 3 forces (N), 3 torques (N m).
+OBS_SCALE = (0.1,) * 7 + (5.0,) * 3 + (0.5,) * 3
+
+
+
+def obs_features(obs, rest):
+    """f32[..., 13] -> f32[..., 13]: asinh((obs - rest) / OBS_SCALE) (see module doc)."""
+    obs = jnp.asarray(obs, jnp.float32)
+    scale = jnp.broadcast_to(jnp.asarray(OBS_SCALE, jnp.float32), obs.shape)
+    return jnp.arcsinh((obs - jnp.broadcast_to(rest, obs.shape)) / scale)
+
+
+def _batch_prior(params, batch: int) -> F.Belief:
+    b0 = F.initial_belief(params)
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (batch,) + x.shape), b0)
+
+
+@dataclass
+class Episodes:
+    """B collected episodes (numpy): obs f32[B, T, D] (features), actions f32[B, T, 3] (m),
+    beliefs mean f32[B, T+1, n+1] / cov f32[B, T+1, n+1, n+1] (the belief before each action, the
+    last after the final observation), prop f32[B] (physical units), tip f32[B, T+1, 3] (m),
+    qpos f32[B, T+1, nq] (for rendering), episode_params {name: f32[B, ...]} (the task's other
+    drawn parameters, e.g. the toppling object's shape; {} for most tasks), informative bool[B] or
+    None (the task's informative-contact event happened: `Task.informative_contact`; None where
+    the task defines none), finite bool[B] (no NaN/inf anywhere in the episode)."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    mean: np.ndarray
+    cov: np.ndarray
+    prop: np.ndarray
+    tip: np.ndarray
+    qpos: np.ndarray
+    episode_params: dict = field(default_factory=dict)
+    informative: np.ndarray | None = None
+    finite: np.ndarray = field(init=False)
+
+    def __post_init__(self):
+        arrays = (self.obs, self.actions, self.mean, self.cov, self.tip)
+        self.finite = np.all([np.isfinite(a).reshape(a.shape[0], -1).all(1) for a in arrays], axis=0)
+
+    @staticmethod
+    def concatenate(parts: list["Episodes"]) -> "Episodes":
+        """The episodes of `parts`, in order, as one batch."""
+        cat = lambda xs: np.concatenate(xs, axis=0)  # noqa: E731
+        fields = ("obs", "actions", "mean", "cov", "prop", "tip", "qpos")
+        informative = None if any(p.informative is None for p in parts) else cat([p.informative for p in parts])
+        return Episodes(**{f: cat([getattr(p, f) for p in parts]) for f in fields},
+                        episode_params={k: cat([p.episode_params[k] for p in parts]) for k in parts[0].episode_params},
+                        informative=informative)
+
+
+# ------------------------------------------------------------------------------------------------
+# Collection
+
+
+def _compiled(config: LoopConfig, batch: int):
+    """Cached on the fields the compiled code depends on (not steps, seed, eval period, ...)."""
+    relevant = dataclasses.replace(config, steps=0, seed=0, eval_every=1, eval_episodes=1, eval_at_start=True,
+                                   train_steps=1, refresh_every=1, buffer_episodes=1, checkpoint_keep=1, nthread=1)
+    return _compiled_cached(relevant, batch)
+
+
+class Compiled(NamedTuple):
+    """A collector's jitted pieces: act (params, beliefs, ObsInput, carry, keys) -> (actions, carry),
+    init (batch -> carry), filter (params, beliefs, actions, obs_raw, rest) -> (beliefs, features),
+    collect_mjx (params, k_reset, k_act, rest) -> dict (None for the C backend), the MJX env or None."""
+
+    act: Callable
+    init: Callable
+    filter: Callable
+    collect_mjx: Callable | None
+    env: object
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled_cached(config: LoopConfig, batch: int):
+    """The jitted pieces of a collector, shared by every Run with the same config (compile once)."""
+    import envs_mjx
+
+    if config.backend == "mjx":
+        env = envs_mjx.make(config.task, backend="mjx", **config.env_overrides())
+        task = env.task
+    else:
+        env = None
+        from envs_mjx.tasks.base import get_task_class
+
+        task_cls = get_task_class(config.task)
+        task = task_cls(dataclasses.replace(task_cls.default_config(), **config.env_overrides()))
+    controller = make_controller(config, task)
+    act = jax.vmap(controller.act, in_axes=(None, 0, ObsInput(0, None, 0), 0, 0))
+    filt = jax.vmap(F.filter_step, in_axes=(None, 0, 0, 0))
+    def filter_raw(p, b, a, o, rest):
+        """(belief, obs features) after raw obs o: the features are what the filter saw."""
+        feats = obs_features(o, rest)
+        return filt(p, b, a, feats), feats
+
+    mjx_fn = None
+    if env is not None:
+        mjx_fn = jax.jit(functools.partial(_collect_mjx, env, act, controller.init, filt, batch, config.horizon))
+    return Compiled(jax.jit(act), controller.init, jax.jit(filter_raw), mjx_fn, env)
+
+
+def _collect_mjx(env, act, init, filt, B: int, T: int, params, k_reset, k_act, rest):
+    """The whole epoch as one lax.scan over T of vmapped (controller, env step, filter)."""
+    states = jax.vmap(env.reset)(jax.random.split(k_reset, B))
+    belief = _batch_prior(params, B)
+    memory = init(B)
+
+    def body(carry, k):
+        states, belief, memory = carry
+        seen = ObsInput(states.tip_pos, states.t[0], states.obs)
+        actions, memory = act(params, belief, seen, memory, jax.random.split(k, B))
+        actions = executed_action(env.world, states.tip_pos, actions)  # what the robot does (its safety box)
+        states = jax.vmap(env.step)(states, actions)
+        feats = obs_features(states.obs, rest)
+        belief = filt(params, belief, actions, feats)
+        return (states, belief, memory), (feats, actions, belief, states.tip_pos, states.data.qpos)
+
+    _, (obs, actions, beliefs, tips, qpos) = jax.lax.scan(body, (states, belief, memory), jax.random.split(k_act, T))
+    b0 = _batch_prior(params, B)
+    swap = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731  [T, B, ...] -> [B, T, ...]
+    return dict(
+        obs=swap(obs), actions=swap(actions),
+        mean=jnp.concatenate([b0.mean[:, None], swap(beliefs.mean)], 1),
+        cov=jnp.concatenate([b0.cov[:, None], swap(beliefs.cov)], 1),
+        prop=states.prop,
+        tip=jnp.concatenate([states.tip_pos[:, None], swap(tips)], 1),
+        qpos=jnp.concatenate([states.data.qpos[:, None], swap(qpos)], 1),
+        episode_params=states.episode_params,
+    )
+
+
+class Collector:
+    """Runs `batch` episodes with the config's controller (C env: owns a CBatchEnv; the jitted
+    pieces come from `_compiled` and are shared)."""
+
+    def __init__(self, config: LoopConfig, batch: int, rest_obs):
+        import envs_mjx
+
+        self.config, self.batch, self.T = config, batch, config.horizon
+        self.rest = jnp.asarray(rest_obs, jnp.float32)
+        self._compiled = _compiled(config, batch)
+        if config.backend == "c":
+            self.env = envs_mjx.make(config.task, backend="c", batch=batch, nthread=min(config.nthread, batch),
+                                     **config.env_overrides())
+        else:
+            self.env = self._compiled.env
+        self.world = self.env.world
+
+    def close(self):
+        if self.config.backend == "c":
+            self.env.close()
+
+    def __call__(self, params, key) -> Episodes:
+        k_reset, k_act = jax.random.split(key)
+        if self.config.backend == "mjx":
+            out = jax.device_get(self._compiled.collect_mjx(params, k_reset, k_act, self.rest))
+        else:
+            out = self._collect_c(params, k_reset, k_act)
+        params_drawn = {k: np.asarray(v, np.float32) for k, v in out.pop("episode_params").items()}
+        out = {k: np.asarray(v) for k, v in out.items()}
+        informative = self.world.task.informative_contact(self.world.model, out["tip"], out["qpos"], out["prop"],
+                                                          params_drawn)
+        return Episodes(**out, episode_params=params_drawn, informative=informative)
+
+    def _collect_c(self, params, k_reset, k_act):
+        """Host loop over T: jitted controller, C-MuJoCo physics step, jitted filter."""
+        env, B, T = self.env, self.batch, self.T
+        obs_raw = env.reset(k_reset)
+        nq = env.world.model.nq
+        belief = _batch_prior(params, B)
+        obs, actions, means, covs = [], [], [belief.mean], [belief.cov]
+        tips, qpos = [env.tip_pos.copy()], [env.state[:, 1:1 + nq].copy()]
+        keys = jax.random.split(k_act, T)
+        memory = self._compiled.init(B)
+        for t in range(T):
+            seen = ObsInput(jnp.asarray(env.tip_pos, jnp.float32), jnp.int32(t), jnp.asarray(obs_raw, jnp.float32))
+            a, memory = self._compiled.act(params, belief, seen, memory, jax.random.split(keys[t], B))
+            # What the robot executes (its safety box); NaN actions would crash nothing in MuJoCo but
+            # poison the episode: keep them recorded.
+            a = env.executed_action(np.asarray(a)).astype(np.float32)
+            obs_raw = env.step(np.nan_to_num(a))
+            belief, feats = self._compiled.filter(params, belief, jnp.asarray(a), jnp.asarray(obs_raw, jnp.float32),
+                                                  self.rest)
+            obs.append(np.asarray(feats))
+            actions.append(a)
+            means.append(belief.mean)
+            covs.append(belief.cov)
+            tips.append(env.tip_pos.copy())
+            qpos.append(env.state[:, 1:1 + nq].copy())
+        stack = lambda xs: np.stack([np.asarray(x) for x in xs], axis=1)  # noqa: E731
+        return dict(obs=stack(obs), actions=stack(actions), mean=stack(means), cov=stack(covs),
+                    prop=np.asarray(env.prop, np.float32), tip=stack(tips).astype(np.float32),
+                    qpos=stack(qpos).astype(np.float32), episode_params=env.episode_params)
+
+
+def rest_observation(config: LoopConfig) -> np.ndarray:
+    """f32[13]: the noiseless observation of the robot at reset (the feature map's origin)."""
+    import envs_mjx
+    from envs_mjx.robot import SENSOR_FORCE, SENSOR_JOINTS, SENSOR_TORQUE
+
+    env = envs_mjx.make(config.task, backend="c", batch=1, nthread=1, **config.env_overrides())
+    env.reset(jax.random.key(0))
+    s = env.sensordata[0]
+    env.close()
+    return np.concatenate([s[SENSOR_JOINTS], s[SENSOR_FORCE], s[SENSOR_TORQUE]]).astype(np.float32)

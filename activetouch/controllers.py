@@ -1,0 +1,83 @@
+"""Controllers: what chooses the actions of an episode. One interface; the loop's methods are the
+keys of `CONTROLLERS` (plus "td3", which trains through activetouch.baselines.td3).
+
+    controller = make_controller(config, task)     # config: a resolved LoopConfig
+    carry = controller.init(batch)                 # the controllers' memory, one row per env
+    action, carry = controller.act(params, belief, obs_input, carry_row, key)   # ONE env: vmap it
+
+obs_input: `ObsInput(tip f32[3] m world, t i32[] env step, obs f32[13] raw observation)`;
+action f32[3]: the fingertip target delta (m) before the robot's own clip (its safety box).
+A new controller (a planner, a policy) is one factory `f(config, task) -> Controller` added to
+`CONTROLLERS`; every collector, the evaluation and the CLI then take it.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class ObsInput(NamedTuple):
+    """What a controller sees of one env at a step (besides the belief)."""
+
+    tip: jax.Array  # f32[3], m, world
+    t: jax.Array  # i32[], env step index
+    obs: jax.Array  # f32[13], raw observation (rad, N, N m)
+
+
+class Controller(NamedTuple):
+    init: Callable[[int], jax.Array]  # batch -> carry f32[batch, ...]
+    act: Callable  # (params, belief, ObsInput, carry row, key) -> (action f32[3], carry row)
+
+
+def mpc_controller(config, task) -> Controller:
+    """The paper's information-gathering MPC (activetouch.mpc.plan). Carry f32[H, 3]: the previous
+    plan's raw best walk (its first row starts the next candidates' walk; with config.warm_start
+    the whole walk, shifted, is one candidate)."""
+    from activetouch.mpc import plan
+
+    cfg = config.plan
+
+    def act(params, belief, obs_input, previous, key):
+        warm = previous if config.warm_start else None
+        action, info = plan(params, belief, key, cfg, tip_position=obs_input.tip, warm_start=warm,
+                            walk_start=previous[0])
+        return action, info.best_walk
+
+    return Controller(lambda batch: jnp.zeros((batch, cfg.horizon, 3), jnp.float32), act)
+
+
+def random_controller(config, task) -> Controller:
+    """One random-walk step of the planner's candidate distribution (the random-policy + estimator
+    baseline). Carry f32[3]: the walk's current raw value."""
+    from activetouch.mpc import executable_actions, sample_walks
+
+    one_step = config.plan.replace(horizon=1, num_candidates=1, cem_iterations=0)
+
+    def act(params, belief, obs_input, walk, key):
+        step = sample_walks(key, one_step, 3, 1, walk)
+        return executable_actions(step, one_step, obs_input.tip)[0, 0], step[0, 0]
+
+    return Controller(lambda batch: jnp.zeros((batch, 3), jnp.float32), act)
+
+
+def hand_controller(config, task) -> Controller:
+    """The task's hand-engineered policy (Task.policy); no memory."""
+
+    def act(params, belief, obs_input, carry, key):
+        return task.policy(obs_input.t, obs_input.tip, obs_input.obs), carry
+
+    return Controller(lambda batch: jnp.zeros((batch, 0), jnp.float32), act)
+
+
+CONTROLLERS: dict[str, Callable] = {"mpc": mpc_controller, "hand": hand_controller, "random": random_controller}
+
+
+def make_controller(config, task) -> Controller:
+    """The controller of config.method; a one-line ValueError for a method without one."""
+    if config.method not in CONTROLLERS:
+        raise ValueError(f"LoopConfig.method {config.method!r} has no belief-space controller here (td3 trains "
+                         "through activetouch.baselines.td3.run_td3: `activetouch train --method td3`)")
+    return CONTROLLERS[config.method](config, task)
