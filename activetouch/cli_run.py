@@ -19,7 +19,7 @@ def add_train_parser(sub) -> None:
     p.add_argument("--method", default=None, help="mpc (default) | hand | random | td3")
     p.add_argument("--steps", type=int, default=None, help="env steps of training (default 100000)")
     p.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
-    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--out", default=None, help="run directory (required unless --dry-run)")
     p.add_argument("--backend", default=None, help="c (C MuJoCo, CPU; default) | mjx (one compiled scan per epoch)")
     p.add_argument("--config", action="append", default=[], metavar="KEY=VALUE",
                    help="override a LoopConfig field, e.g. batch=64 model.latent_dim=32 plan.horizon=5 "
@@ -27,6 +27,8 @@ def add_train_parser(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its newest checkpoint "
                    "(its config is kept; --steps may extend it)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--dry-run", action="store_true", help="validate, print the fully resolved config as JSON "
+                   "and exit without compiling anything")
 
 
 def add_eval_parser(sub) -> None:
@@ -69,6 +71,10 @@ def train_config(args):
 
 
 def _train(args) -> int:
+    if args.dry_run:
+        return _dry_run(args)
+    if args.out is None:
+        return _fail("train: --out is required (the run directory)")
     if args.method == "td3":
         return _train_td3(args)
     if args.resume:
@@ -106,6 +112,23 @@ def _train(args) -> int:
         last = rows[-1]
         print(f"{last['task']} {last['method']} seed {last['seed']}: MAE {last['mae']} after {last['env_steps']} "
               f"env steps, {last['wall_s']:.0f} s; metrics in {run.metrics_path}")
+    return 0
+
+
+def _dry_run(args) -> int:
+    """The config `train` would run, resolved (the task's property range and safety box filled
+    in), as JSON on stdout; nothing is compiled."""
+    import json
+
+    from activetouch.loop_config import config_to_dict
+
+    if args.method == "td3" or args.resume:
+        return _fail("--dry-run applies to a new run of mpc, hand or random")
+    try:
+        config = train_config(args).resolved()
+    except (ValueError, TypeError) as e:
+        return _fail(str(e))
+    print(json.dumps(config_to_dict(config), indent=1))
     return 0
 
 

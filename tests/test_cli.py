@@ -85,3 +85,16 @@ def test_train_resume_eval_plot(tmp_path, capsys):
         cli.main(["plot", out, "--out", str(tmp_path / "fig.png"), "--no-render"])
     assert e.value.code == 0
     assert (tmp_path / "fig.png").exists() and (tmp_path / "fig_episode.png").exists()
+
+
+def test_train_dry_run_prints_the_resolved_config_without_compiling(tmp_path):
+    code = ("import json, sys, io, contextlib; from activetouch import cli\n"
+            "buf = io.StringIO()\n"
+            "with contextlib.redirect_stdout(buf):\n"
+            "    try:\n        cli.main(['train', '--dry-run', '--task', 'mass', '--config', 'plan.horizon=8'])\n"
+            "    except SystemExit as e:\n        code = e.code\n"
+            "c = json.loads(buf.getvalue())\n"
+            "print(code, c['task'], c['plan']['horizon'], c['model']['property_low'], c['model']['property_high'],\n"
+            "      'distrax' in sys.modules, 'mujoco.mjx' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert out.stdout.split() == ["0", "mass", "8", "1.0", "2.0", "False", "False"], out.stderr
