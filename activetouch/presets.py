@@ -7,6 +7,8 @@ a comment says so.
 
 from __future__ import annotations
 
+import dataclasses
+
 from activetouch.config import LossConfig, ModelConfig, TrainConfig
 from activetouch.controllers import CONTROLLERS
 from activetouch.loop_config import LoopConfig
@@ -14,7 +16,8 @@ from activetouch.mpc import PlanConfig
 
 CPU_TASKS = ("height", "mass", "toppling")
 METHODS = tuple(CONTROLLERS)
-CPU_STEPS = 16_000  # env steps per run (one demo run: 20 iterations of 16 episodes x 50 steps)
+CPU_STEPS = 48_000  # env steps per sweep run: 60 iterations of 16 episodes x 50 steps (the issue allows <= 50k)
+DEMO_STEPS = 16_000  # env steps per demo run (20 iterations), so that mpc and random fit in 10 minutes
 
 
 def cpu_config(task: str = "height", method: str = "mpc", seed: int = 0, steps: int | None = None) -> LoopConfig:
@@ -24,25 +27,37 @@ def cpu_config(task: str = "height", method: str = "mpc", seed: int = 0, steps: 
         raise ValueError(f"no CPU config for task {task!r}; valid: {', '.join(CPU_TASKS)}")
     if method not in METHODS + ("td3",):
         raise ValueError(f"unknown method {method!r}; valid: {', '.join(METHODS + ('td3',))}")
+    steps_ = CPU_STEPS if steps is None else steps
     config = LoopConfig(
         task=task,
         method=method,
         backend="c",
-        steps=CPU_STEPS if steps is None else steps,
+        steps=steps_,
         seed=seed,
         batch=16,
-        eval_every=1_600,
+        eval_every=steps_ // 10,
         eval_episodes=10,
-        train_steps=100,
+        # 400 gradient steps per iteration (the paper gives no number): at 16k env steps they took
+        # the planner from 0.0367 to 0.0317 m on height seed 0 (README "Learning on the CPU").
+        train_steps=400,
         buffer_episodes=320,
         # The plan reuses its previous best walk (shifted) as one candidate (beyond the paper), so
         # that plans stay consistent long enough to reach the object.
         warm_start=True,
+        # Exploration (beyond the paper; LoopConfig explains both, mpc only): the first 4,800 env
+        # steps are random motions, then 8 of each iteration's 16 training episodes stay random, so
+        # the model keeps seeing states the planner would not visit.
+        explore_steps=4_800,
+        explore_episodes=8,
         # zero_property_input and obs_std_floor (beyond the paper; ModelConfig explains both): on
         # the height task they took the hand policy's estimator from 0.0069 to 0.0025 m (seed 0,
         # 100 final episodes; README "Learning on the CPU").
         model=ModelConfig(latent_dim=16, hidden_dim=32, n_layers=2, zero_property_input=True, obs_std_floor=0.05),
-        train=TrainConfig(batch_size=32, seq_len=10, refresh_chunk=320, loss=LossConfig()),
+        train=TrainConfig(batch_size=32, seq_len=10, refresh_chunk=320, 
+                          # alpha 0.01 (the paper gives no value): the observation term weighs less
+                          # against the property NLL; every variant that beat the default used it
+                          # (README "Learning on the CPU", the variants table).
+                          loss=LossConfig(alpha=0.01)),
         # H = 20 steps (1 s; the paper gives no horizon).
         plan=PlanConfig(num_candidates=64, horizon=20),
     )
@@ -50,6 +65,10 @@ def cpu_config(task: str = "height", method: str = "mpc", seed: int = 0, steps: 
 
 
 def demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:
-    """`make demo`'s config: the height task's CPU config."""
-    return cpu_config("height", method, seed)
+    """`make demo`'s config: the height task's CPU config at DEMO_STEPS env steps, with 100 train
+    steps per iteration, the default loss weight (alpha 0.1) and no exploration, so that it runs
+    in minutes."""
+    config = cpu_config("height", method, seed, steps=DEMO_STEPS)
+    return dataclasses.replace(config, train_steps=100, explore_steps=0, explore_episodes=0,
+                               train=dataclasses.replace(config.train, loss=LossConfig()))
 
