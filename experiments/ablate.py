@@ -5,6 +5,9 @@ model on 100 fresh episodes (the same properties for every method of a seed).
     python experiments/ablate.py --task height --method mpc --seed 0 \
         --config train.loss.open_loop_weight=0.1 --config plan.action_correlation=0.9
 
+--base demo starts from `make demo`'s 16,000-step config instead (height only; the CPU preset of
+the README's 16k variants table).
+
 Prints one JSON line: the overrides, the final mae, mae_se, contact_rate, final_sigma, the wall
 seconds, and the per-evaluation (env_steps, mae, contact_rate) of the run. Run directories go to
 --runs (default runs/ablate/<name>).
@@ -20,7 +23,7 @@ import time
 from activetouch.demo import final_evaluation
 from activetouch.loop import Run
 from activetouch.loop_config import apply_overrides
-from activetouch.presets import cpu_config
+from activetouch.presets import cpu_config, demo_config
 
 
 def main() -> None:
@@ -31,9 +34,14 @@ def main() -> None:
     p.add_argument("--config", action="append", default=[], help="key=value override (repeatable)")
     p.add_argument("--final-episodes", type=int, default=100)
     p.add_argument("--runs", default=os.path.join("runs", "ablate"))
+    p.add_argument("--base", choices=("sweep", "demo"), default="sweep",
+                   help="the config the overrides change: the sweep's CPU preset or the demo's (height)")
     args = p.parse_args()
-    config = apply_overrides(cpu_config(args.task, args.method, args.seed), args.config)
-    name = "_".join([args.task, args.method, f"seed{args.seed}"] + [o.replace("=", "-") for o in args.config])
+    if args.base == "demo" and args.task != "height":
+        p.error("--base demo is the height task's demo config; use --task height")
+    base = cpu_config(args.task, args.method, args.seed) if args.base == "sweep" else demo_config(args.method, args.seed)
+    config = apply_overrides(base, args.config)
+    name = "_".join([args.task, args.method, f"seed{args.seed}", args.base] + [o.replace("=", "-") for o in args.config])
     t0 = time.perf_counter()
     run = Run.create(config, os.path.join(args.runs, name[:200]))
     rows = run.train(progress=False)
