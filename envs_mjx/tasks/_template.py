@@ -21,7 +21,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from envs_mjx.tasks.base import FINGER_GEOM, FINGER_RADIUS_M, TABLE_TOP_Z, Task, TaskConfig, body_id
+from envs_mjx.tasks.base import (FINGER_GEOM, FINGER_RADIUS_M, TABLE_TOP_Z, Task, TaskConfig, body_id,
+                                 contact_pair)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,8 +62,7 @@ class WallTask(Task):
                 f'<geom name="wall" type="box" size="{hx} {hy} {hz}" rgba="0.7 0.5 0.3 1"/></body>')
 
     def mjcf_contact(self) -> str:
-        mu = self.config.friction
-        return f'<pair geom1="{FINGER_GEOM}" geom2="wall" friction="{mu} {mu} 0.005 0.0001 0.0001"/>'
+        return contact_pair(FINGER_GEOM, "wall", self.config.friction)
 
     def model_overrides(self, model: mujoco.MjModel, prop: jax.Array,
                         episode_params: dict[str, jax.Array] | None = None) -> dict[str, jax.Array]:

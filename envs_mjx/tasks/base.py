@@ -226,6 +226,12 @@ def get_task_class(name: str) -> type[Task]:
     return entry
 
 
+def contact_pair(geom1: str, geom2: str, friction: float) -> str:
+    """A `<pair>` element with sliding friction `friction` both ways and the tasks' common
+    torsional (0.005) and rolling (0.0001) friction."""
+    return f'<pair geom1="{geom1}" geom2="{geom2}" friction="{friction} {friction} 0.005 0.0001 0.0001"/>'
+
+
 # -- small helpers tasks use to address the compiled model (host-side, static ints) --------------
 def body_id(model: mujoco.MjModel, name: str) -> int:
     i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)

@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 
 from envs_mjx.tasks.base import (FINGER_GEOM, FINGER_RADIUS_M, TABLE_TOP_Z, Task, TaskConfig,
-                                 body_id)
+                                 body_id, contact_pair)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,8 +78,7 @@ class HeightTask(Task):
                 f'</body>')
 
     def mjcf_contact(self) -> str:
-        mu = self.config.friction
-        return f'<pair geom1="{FINGER_GEOM}" geom2="block" friction="{mu} {mu} 0.005 0.0001 0.0001"/>'
+        return contact_pair(FINGER_GEOM, "block", self.config.friction)
 
     def model_overrides(self, model: mujoco.MjModel, prop: jax.Array,
                         episode_params: dict[str, jax.Array] | None = None) -> dict[str, jax.Array]:

@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 
 from envs_mjx.tasks.base import (FINGER_GEOM, FINGER_RADIUS_M, TABLE_GEOM, TABLE_TOP_Z, Task,
-                                 TaskConfig, body_id, joint_qpos_slice)
+                                 TaskConfig, body_id, contact_pair, joint_qpos_slice)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,8 +78,8 @@ class MassTask(Task):
 
     def mjcf_contact(self) -> str:
         c = self.config
-        return (f'<pair geom1="{FINGER_GEOM}" geom2="cube" friction="{c.finger_cube_friction} {c.finger_cube_friction} 0.005 0.0001 0.0001"/>'
-                f'<pair geom1="cube" geom2="{TABLE_GEOM}" friction="{c.cube_table_friction} {c.cube_table_friction} 0.005 0.0001 0.0001"/>')
+        return (contact_pair(FINGER_GEOM, "cube", c.finger_cube_friction)
+                + contact_pair("cube", TABLE_GEOM, c.cube_table_friction))
 
     def model_overrides(self, model: mujoco.MjModel, prop: jax.Array,
                         episode_params: dict[str, jax.Array] | None = None) -> dict[str, jax.Array]:
