@@ -14,7 +14,8 @@ from activetouch.controllers import CONTROLLERS
 from activetouch.loop_config import LoopConfig
 from activetouch.mpc import PlanConfig
 
-CPU_TASKS = ("height", "mass", "toppling")
+PAPER_TASKS = ("height", "mass", "toppling")  # the paper's three properties: the sweep's default
+CPU_TASKS = PAPER_TASKS + ("friction", "com")  # and two beyond the paper (envs_mjx/tasks/friction.py, com.py)
 METHODS = tuple(CONTROLLERS)
 CPU_STEPS = 48_000  # env steps per sweep run: 60 iterations of 16 episodes x 50 steps (the issue allows <= 50k)
 DEMO_STEPS = 16_000  # env steps per demo run (20 iterations), so that mpc and random fit in 10 minutes

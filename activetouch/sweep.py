@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from activetouch.demo import gap_in_se
+from envs_mjx.tasks.base import get_task_class
 
 DEFAULT_OUT = os.path.join("experiments", "results", "cpu")
 DEFAULT_RUNS = os.path.join("runs", "sweep")
@@ -95,15 +96,18 @@ def summary_markdown(finals: list[dict]) -> str:
         by_task.setdefault(f["task"], {}).setdefault(f["method"], {})[f["seed"]] = f
     for task in sorted(by_task):
         methods = by_task[task]
+        low, high = get_task_class(task).default_config().property_range
+        span = high - low  # MAE / range: comparable across properties
         lines += [f"### {task}", "",
-                  "| method | seeds | mean MAE | per seed: MAE +- SE | contact rate | wall s per run |",
-                  "|---|---|---|---|---|---|"]
+                  "| method | seeds | mean MAE | MAE / range | per seed: MAE +- SE | contact rate | wall s per run |",
+                  "|---|---|---|---|---|---|---|"]
         for method in sorted(methods):
             runs = [methods[method][s] for s in sorted(methods[method])]
             per_seed = ", ".join(f"{r['mae']:.4f} +- {r['mae_se']:.4f}" for r in runs)
             contact = [r["contact_rate"] for r in runs if r["contact_rate"] is not None]
             contact_txt = f"{np.mean(contact):.2f}" if contact else "-"
-            lines.append(f"| {method} | {len(runs)} | {np.mean([r['mae'] for r in runs]):.4f} | {per_seed} | "
+            mean_mae = np.mean([r["mae"] for r in runs])
+            lines.append(f"| {method} | {len(runs)} | {mean_mae:.4f} | {mean_mae / span:.3f} | {per_seed} | "
                          f"{contact_txt} | {np.median([r['wall_s'] for r in runs]):.0f} |")
         mpc = methods.get("mpc", {})
         verdicts = []
@@ -132,7 +136,8 @@ def write_summary(out: str) -> list[str]:
         f.write(f"# CPU sweep: final evaluations ({'/'.join(map(str, episodes))} fresh episodes per run, the same "
                 "properties for every method of a seed)\n\n"
                 "Written by `make sweep` (activetouch/sweep.py) from the final.json files below this folder. "
-                "MAE in the property's units (height, toppling: m; mass: kg); SE = standard error of the mean "
+                "MAE in the property's units (height, toppling, com: m; mass: kg; friction: none), and as a fraction of "
+                "the property's range; SE = standard error of the mean "
                 "over the episodes; contact rate = Task.informative_contact.\n\n")
         f.write(summary_markdown(finals))
     written.append(path)
@@ -143,10 +148,10 @@ def write_summary(out: str) -> list[str]:
 
 
 def main(argv=None) -> int:
-    from activetouch.presets import CPU_TASKS, METHODS, cpu_config
+    from activetouch.presets import METHODS, PAPER_TASKS, cpu_config
 
     p = argparse.ArgumentParser(prog="python -m activetouch.sweep", description=__doc__.split("\n\n")[0])
-    p.add_argument("--tasks", nargs="+", default=list(CPU_TASKS))
+    p.add_argument("--tasks", nargs="+", default=list(PAPER_TASKS))
     p.add_argument("--methods", nargs="+", default=list(METHODS))
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--steps", type=int, default=None, help="env steps per run (default: the preset's)")

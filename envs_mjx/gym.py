@@ -18,7 +18,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from envs_mjx.registry import make
 
 GYM_IDS = {"activetouch/Mass-v0": "mass", "activetouch/Height-v0": "height",
-           "activetouch/HeightReal-v0": "height_real", "activetouch/Toppling-v0": "toppling"}
+           "activetouch/HeightReal-v0": "height_real", "activetouch/Toppling-v0": "toppling",
+           "activetouch/Friction-v0": "friction", "activetouch/Com-v0": "com"}
 
 
 def _spaces(env):

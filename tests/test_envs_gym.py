@@ -12,7 +12,8 @@ from envs_mjx.gym import GYM_IDS, register
 register()
 
 
-@pytest.mark.parametrize("gym_id", ["activetouch/Mass-v0", "activetouch/Height-v0"])
+@pytest.mark.parametrize("gym_id", ["activetouch/Mass-v0", "activetouch/Height-v0", "activetouch/Friction-v0",
+                                    "activetouch/Com-v0"])
 def test_env_checker(gym_id):
     env = gymnasium.make(gym_id)
     check_env(env.unwrapped, skip_render_check=True)

@@ -96,7 +96,7 @@ def test_registry_errors_are_clear_and_early():
         registry.make("mass", property_range=(2.0, 1.0))
     with pytest.raises(ValueError, match="physics_dt_s"):
         registry.make("height", physics_dt_s=0.003)
-    assert set(task_names()) >= {"mass", "height", "height_real", "toppling"}
+    assert set(task_names()) >= {"mass", "height", "height_real", "toppling", "friction", "com"}
 
 
 def test_configs_are_frozen():

@@ -49,6 +49,9 @@ TASKS: dict[str, "str | type[Task]"] = {
     "height": "envs_mjx.tasks.height:HeightTask",
     "height_real": "envs_mjx.tasks.height:HeightRealRobotTask",
     "toppling": "envs_mjx.tasks.toppling:TopplingTask",
+    # beyond the paper's three properties
+    "friction": "envs_mjx.tasks.friction:FrictionTask",
+    "com": "envs_mjx.tasks.com:ComTask",
 }
 
 
@@ -255,6 +258,15 @@ def joint_qpos_slice(model: mujoco.MjModel, joint_name: str) -> slice:
     width = {mujoco.mjtJoint.mjJNT_FREE: 7, mujoco.mjtJoint.mjJNT_BALL: 4}.get(int(model.jnt_type[j]), 1)
     adr = int(model.jnt_qposadr[j])
     return slice(adr, adr + width)
+
+
+def free_joint_tilt_rad(model: mujoco.MjModel, qpos, joint_name: str) -> jax.Array:
+    """f32[...]: angle between the up axis of free joint `joint_name`'s body and the world's (rad);
+    qpos f[..., nq]."""
+    q = jnp.asarray(qpos)[..., joint_qpos_slice(model, joint_name)][..., 3:7]
+    q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
+    up_z = 1.0 - 2.0 * (q[..., 1] ** 2 + q[..., 2] ** 2)
+    return jnp.arccos(jnp.clip(up_z, -1.0, 1.0))
 
 
 def mocap_index(model: mujoco.MjModel, body_name: str) -> int:

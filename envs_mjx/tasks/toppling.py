@@ -40,7 +40,7 @@ import numpy as np
 
 from envs_mjx.tasks import toppling_physics as tp
 from envs_mjx.tasks.base import (FINGER_GEOM, FINGER_RADIUS_M, TABLE_GEOM, TABLE_TOP_Z, Task,
-                                 TaskConfig, joint_qpos_slice)
+                                 TaskConfig, free_joint_tilt_rad, joint_qpos_slice)
 
 UPRIGHT_BODY, FOOT_BODY = "lobject", "lobject_foot_body"
 UPRIGHT_GEOM, FOOT_GEOM = "lobject_upright", "lobject_foot"
@@ -320,7 +320,4 @@ class TopplingTask(Task):
 
 def object_tilt_rad(model: mujoco.MjModel, qpos) -> jax.Array:
     """f32[...]: angle between the object's up axis and the world's (rad); qpos f[..., nq]."""
-    q = jnp.asarray(qpos)[..., joint_qpos_slice(model, FREE_JOINT)][..., 3:7]
-    q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
-    up_z = 1.0 - 2.0 * (q[..., 1] ** 2 + q[..., 2] ** 2)
-    return jnp.arccos(jnp.clip(up_z, -1.0, 1.0))
+    return free_joint_tilt_rad(model, qpos, FREE_JOINT)

@@ -1,0 +1,51 @@
+"""How often random motions make the informative contact, per task and walk correlation rho.
+
+The random-policy baseline and the planner's candidates share one random walk (activetouch.mpc,
+`PlanConfig.action_correlation`); this counts, for each task's CPU config, the fraction of
+random-motion episodes with the task's informative contact (Task.informative_contact), i.e. how
+much of the self-collected data can teach the model anything. No training; C backend.
+
+    python experiments/random_reach.py --tasks height mass --rhos 0 0.5 0.8 --episodes 160
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import jax
+import numpy as np
+
+from activetouch.collect import Collector, rest_observation
+from activetouch.models import init_params
+from activetouch.presets import CPU_TASKS, cpu_config
+
+
+def contact_rate(task: str, rho: float, episodes: int, seed: int) -> float:
+    """Fraction of `episodes` random-walk episodes (walk correlation rho) with the informative contact."""
+    config = cpu_config(task, "random", seed)
+    config = dataclasses.replace(config, plan=config.plan.replace(action_correlation=rho)).resolved()
+    collector = Collector(config, episodes, rest_observation(config))
+    try:
+        params = init_params(jax.random.key(seed), config.model)
+        return float(np.mean(collector(params, jax.random.key(seed + 1)).informative))
+    finally:
+        collector.close()
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--tasks", nargs="+", default=list(CPU_TASKS), choices=CPU_TASKS)
+    p.add_argument("--rhos", nargs="+", type=float, default=[0.0, 0.5, 0.8, 0.9])
+    p.add_argument("--episodes", type=int, default=160)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    print("| task | " + " | ".join(f"rho {r:g}" for r in args.rhos) + " |")
+    print("|---|" + "---|" * len(args.rhos))
+    for task in args.tasks:
+        rates = [contact_rate(task, rho, args.episodes, args.seed) for rho in args.rhos]
+        print(f"| {task} | " + " | ".join(f"{r:.2f}" for r in rates) + " |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
