@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 export PYTHONUNBUFFERED := 1
 
-.PHONY: demo test test-slow bench sweep venv clean
+.PHONY: demo test test-fast test-slow bench sweep venv clean
 
 $(STAMP): pyproject.toml constraints.txt
 	@set -e; if [ ! -x $(PY) ]; then \
@@ -24,7 +24,11 @@ demo: $(STAMP)
 	$(PY) -m activetouch demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=20
+
+# A subset of `make test` to run on every edit (tests marked `fast`; under 3 minutes on 2 cores).
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "fast and not slow"
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow

@@ -18,6 +18,7 @@ TINY_ARGS = ["--task", "height", "--method", "random", "--seed", "3", "--config"
              "--config", "plan.num_candidates=8", "--config", "plan.horizon=3", "--no-progress"]
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("command", [["train"], ["eval"], ["plot"], ["demo"], ["bench"]])
 def test_help_of_every_subcommand(command, capsys):
     with pytest.raises(SystemExit) as e:
@@ -38,6 +39,7 @@ def test_help_of_every_subcommand(command, capsys):
     (["--config", "matmul_precision=tf32"], "matmul_precision"),
     (["--config", "plan.small_solve=qr"], "small_solve"),
 ])
+@pytest.mark.fast
 def test_bad_config_fails_with_one_line_naming_the_field(args, field, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["train", "--out", str(tmp_path / "run")] + args)
@@ -46,6 +48,7 @@ def test_bad_config_fails_with_one_line_naming_the_field(args, field, tmp_path, 
     assert not (tmp_path / "run").exists()  # nothing was built
 
 
+@pytest.mark.fast
 def test_bad_bench_argument_fails_with_one_line_naming_it(capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["bench", "plan", "--realtime-ms", "50", "--realtime-start", "6"])
@@ -53,6 +56,7 @@ def test_bad_bench_argument_fails_with_one_line_naming_it(capsys):
     assert e.value.code == 2 and len(err.splitlines()) == 1 and "--realtime-start" in err
 
 
+@pytest.mark.fast
 def test_bad_config_in_a_fresh_process_exits_2_without_importing_the_filter(tmp_path):
     code = ("import sys; from activetouch import cli\n"
             "try:\n    cli.main(['train', '--out', sys.argv[1], '--config', 'plan.horizon=0'])\n"
@@ -87,6 +91,7 @@ def test_train_resume_eval_plot(tmp_path, capsys):
     assert (tmp_path / "fig.png").exists() and (tmp_path / "fig_episode.png").exists()
 
 
+@pytest.mark.fast
 def test_train_dry_run_prints_the_resolved_config_without_compiling(tmp_path):
     code = ("import json, sys, io, contextlib; from activetouch import cli\n"
             "buf = io.StringIO()\n"

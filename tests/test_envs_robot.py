@@ -85,6 +85,7 @@ def test_only_finger_table_and_objects_collide():
     assert names == {frozenset({"finger_tip", "table"}), frozenset({"finger_tip", "cube"}), frozenset({"cube", "table"})}
 
 
+@pytest.mark.fast
 def test_registry_errors_are_clear_and_early():
     with pytest.raises(ValueError, match="valid choices: mass, height"):
         registry.make("masss")
@@ -99,6 +100,7 @@ def test_registry_errors_are_clear_and_early():
     assert set(task_names()) >= {"mass", "height", "height_real", "toppling", "friction", "com"}
 
 
+@pytest.mark.fast
 def test_configs_are_frozen():
     with pytest.raises(dataclasses.FrozenInstanceError):
         RobotConfig().physics_dt_s = 0.004  # type: ignore[misc]

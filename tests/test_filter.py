@@ -52,6 +52,7 @@ def _assert_close(got, want, rtol):
     np.testing.assert_allclose(got, want, rtol=rtol, atol=rtol * np.max(np.abs(want)))
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("seed", [0, 1])
 def test_ekf_equals_exact_kalman_float64(seed):
     with jax.enable_x64(True):
@@ -67,6 +68,7 @@ def test_ekf_equals_exact_kalman_float64(seed):
         assert beliefs.cov[-1, -1, -1] < 0.1 * belief0.cov[-1, -1]
 
 
+@pytest.mark.fast
 def test_ekf_equals_exact_kalman_float32_with_default_jitter():
     model = random_linear_model(0, dtype=np.float32)  # cov_jitter = 1e-6 (default)
     actions, obs = _episode(model, 0)
@@ -78,6 +80,7 @@ def test_ekf_equals_exact_kalman_float32_with_default_jitter():
     _assert_close(beliefs.cov, want_cov, 1e-3)
 
 
+@pytest.mark.fast
 def test_joseph_form_equals_standard_update_float64():
     with jax.enable_x64(True):
         plain = random_linear_model(3, cov_jitter=0.0)
@@ -115,6 +118,7 @@ def test_learned_filter_covariances_symmetric_positive_definite(joseph):
     assert np.min(np.linalg.eigvalsh(cov.astype(np.float64))) > 0
 
 
+@pytest.mark.fast
 def test_predict_keeps_property_mean_and_adds_epsilon_variance():
     params = _learned()
     b0 = F.initial_belief(params)
@@ -124,6 +128,7 @@ def test_predict_keeps_property_mean_and_adds_epsilon_variance():
     np.testing.assert_allclose(b1.cov[-1, -1], b0.cov[-1, -1] + params.config.property_eps**2, rtol=1e-6)
 
 
+@pytest.mark.fast
 def test_update_shrinks_uncertainty_and_filter_step_composes():
     params = _learned()
     b0 = F.initial_belief(params)
@@ -147,6 +152,7 @@ def test_filter_sequence_vmaps_and_matches_unbatched():
         np.testing.assert_allclose(batched.cov[i], single.cov, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.fast
 def test_property_mean_std_in_physical_units():
     config = ModelConfig(latent_dim=4, property_low=0.5, property_high=2.0, init_property_std=0.2)
     belief = F.initial_belief(config)
@@ -168,6 +174,7 @@ def test_bad_config_raises_naming_the_field(field, value):
         ModelConfig(**{field: value})
 
 
+@pytest.mark.fast
 def test_ukf_equals_exact_kalman_on_linear_system_float64():
     from activetouch import ukf
 
@@ -202,6 +209,7 @@ def test_ukf_matches_ekf_step_on_learned_model_for_a_narrow_belief():
         _assert_close(ukf_upd.cov, ekf_upd.cov, 1e-3)
 
 
+@pytest.mark.fast
 def test_wrong_shapes_raise_naming_the_argument():
     params = _learned()
     b0 = F.initial_belief(params)

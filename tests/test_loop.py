@@ -156,6 +156,7 @@ def test_the_loop_runs_on_the_other_tasks(task, tmp_path):
     assert {"collect_s", "train_s", "refresh_s", "eval_s"} <= set(rows[-1])
 
 
+@pytest.mark.fast
 def test_overrides_parse_types_and_name_the_bad_field():
     c = apply_overrides(TINY, ["batch=5", "model.latent_dim=12", "plan.horizon=2", "train.loss.alpha=0.5",
                                "plan.workspace_low_m=0.3,-0.1,0.0", "plan.workspace_high_m=(0.7,0.1,0.2)",

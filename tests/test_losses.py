@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from activetouch import filter as F
 from activetouch import losses, models
@@ -36,6 +37,7 @@ def _normal_logpdf(x, mean, std):
     return -0.5 * ((x - mean) / std) ** 2 - np.log(std) - 0.5 * np.log(2 * np.pi)
 
 
+@pytest.mark.fast
 def test_property_term_equals_closed_form_gaussian_nll():
     with jax.enable_x64(True):
         params = _params("float64")
@@ -48,6 +50,7 @@ def test_property_term_equals_closed_form_gaussian_nll():
         np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
+@pytest.mark.fast
 def test_observation_term_equals_closed_form_for_a_point_mass_belief():
     """With a (near) zero predicted covariance every sample is the mean, so L_o must equal
     sum_t log N(o_t | h(mu_t), diag(Gamma(mu_t))^2)."""

@@ -44,6 +44,7 @@ def test_analytic_gru_jacobian_equals_jacfwd(dtype, tol):
             np.testing.assert_allclose(f_m, jac_m(params, s, m, a), atol=tol)
 
 
+@pytest.mark.fast
 def test_factored_gru_jacobian_applies_like_the_dense_one():
     """GRUStateJacobian.apply / transpose_apply (shared kernels, per-state diagonals) equal products
     with the autodiff Jacobian, for vectors and blocks of columns; dense_transposed is its F^T."""
@@ -63,6 +64,7 @@ def test_factored_gru_jacobian_applies_like_the_dense_one():
             np.testing.assert_allclose(f_op.transpose_apply(v), f_s.T @ v, atol=1e-12)
 
 
+@pytest.mark.fast
 def test_jacobians_equal_finite_differences():
     with jax.enable_x64(True):
         config = ModelConfig(dtype="float64", **SMALL)
@@ -83,6 +85,7 @@ def test_jacobians_equal_finite_differences():
         assert np.max(np.abs(f_s)) > 1e-2 and np.max(np.abs(h)) > 1e-2  # not trivially zero
 
 
+@pytest.mark.fast
 def test_noise_heads_positive_with_floor_and_initial_values():
     config = ModelConfig(std_floor=0.01, init_process_std=0.05, init_obs_std=0.5, **SMALL)
     params = models.init_params(jax.random.key(0), config)
@@ -104,6 +107,7 @@ def test_noise_heads_positive_with_floor_and_initial_values():
         ModelConfig(obs_std_floor=0.6, init_obs_std=0.5, **SMALL)
 
 
+@pytest.mark.fast
 def test_params_is_a_pytree_with_static_config():
     config = ModelConfig(**SMALL)
     params = models.init_params(jax.random.key(0), config)

@@ -76,6 +76,7 @@ def test_fused_rollout_equals_filter_predict_update(small_params, horizon, impli
     assert horizon == 1 or np.ptp(np.asarray(ref)) > 1e-3
 
 
+@pytest.mark.fast
 def test_fused_rollout_equals_reference_on_contact_zone():
     """Same on the analytic contact system (generic path: Jacobian transposed from the model)."""
     model = ContactZoneModel()
@@ -89,6 +90,7 @@ def test_fused_rollout_equals_reference_on_contact_zone():
     assert float(ref[-1]) < float(ref[0]) - 0.5  # the property is being observed
 
 
+@pytest.mark.fast
 def test_chosen_sequence_is_the_argmin_and_replanning_is_deterministic():
     model = ContactZoneModel()
     belief = _contact_belief(model, tip=(0.05, 0.0, 0.0))
@@ -122,6 +124,7 @@ def test_cem_and_warm_start_keep_the_argmin_property():
     np.testing.assert_allclose(info.candidates[0], jnp.tile(jnp.array([[0.05, 0.0, 0.0]]), (4, 1)))
 
 
+@pytest.mark.fast
 def test_candidates_respect_action_limit_and_workspace():
     config = PlanConfig(num_candidates=64, horizon=8, workspace_low_m=(-0.1, -0.1, 0.0),
                         workspace_high_m=(0.1, 0.1, 0.2))
@@ -148,6 +151,7 @@ def test_candidates_respect_action_limit_and_workspace():
     np.testing.assert_allclose(clip_to_workspace(small, jnp.zeros(3), (-1, -1, -1), (1, 1, 1)), small, atol=1e-7)
 
 
+@pytest.mark.fast
 def test_correlated_walk_has_the_configured_spread_persistence_and_start():
     rho = 0.9
     config = PlanConfig(num_candidates=4096, horizon=12, action_correlation=rho)
@@ -217,6 +221,7 @@ def test_plan_batch_equals_individual_plans():
         np.testing.assert_allclose(infos.costs[i], info.costs, rtol=1e-5)
 
 
+@pytest.mark.fast
 def test_nan_costs_are_reported_not_chosen():
     model = ContactZoneModel()
     belief = _contact_belief(model)
@@ -225,6 +230,7 @@ def test_nan_costs_are_reported_not_chosen():
     assert int(info.num_nan_costs) == 8 and bool(jnp.all(jnp.isnan(action)))
 
 
+@pytest.mark.fast
 def test_mpc_drives_into_contact_zone_and_shrinks_sigma_faster_than_random():
     """Closed loop, EKF in the loop: 16 envs, 8 steps, wall 12 cm away (>= 3 full steps).
     The planner must reach the zone and end with a much smaller property sigma than random
@@ -277,6 +283,7 @@ def _primitives(fn, *args, among=("cholesky", "triangular_solve", "dot_general")
     return {name for name in among if f" {name}[" in text or f" {name} " in text}
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("cond", [10.0, 1e6])
 def test_unrolled_cholesky_and_solve_equal_lapack(cond):
     d = 13
@@ -310,12 +317,14 @@ def test_unrolled_cholesky_and_solve_equal_lapack(cond):
         np.testing.assert_allclose(lapack.astype(np.float64) @ x, rhs, rtol=0, atol=1e-4)
 
 
+@pytest.mark.fast
 def test_unrolled_cholesky_is_nan_where_not_positive_definite_like_lapack():
     s = jnp.diag(jnp.array([1.0, -1.0, 2.0]))
     assert bool(jnp.any(jnp.isnan(cholesky_unrolled(s))))
     assert bool(jnp.any(jnp.isnan(jnp.linalg.cholesky(s))))
 
 
+@pytest.mark.fast
 def test_unrolled_solve_uses_no_linalg_primitive_under_vmap():
     s = jnp.asarray(np.stack([_spd(i, 13, 100.0) for i in range(4)]))
     b = jnp.ones((4, 13, 5))

@@ -17,6 +17,7 @@ def _write_run(path, seed, maes, method="mpc", task="height", contact=None):
     return str(path)
 
 
+@pytest.mark.fast
 def test_mae_bands_are_mean_min_max_over_seeds_and_skip_missing_maes(tmp_path):
     a = _write_run(tmp_path / "a", 0, [0.05, 0.03, 0.01])
     b = _write_run(tmp_path / "b", 1, [0.07, None, 0.02])

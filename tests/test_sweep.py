@@ -14,6 +14,7 @@ def _final(task, method, seed, mae, se, contact=0.5):
             "env_steps": 16000, "wall_s": 100.0}
 
 
+@pytest.mark.fast
 def test_summary_gives_the_gap_to_random_in_standard_errors_and_the_ratio_to_hand():
     finals = [_final("height", "mpc", 0, 0.010, 0.001), _final("height", "random", 0, 0.014, 0.001),
               _final("height", "hand", 0, 0.005, 0.0005, contact=1.0)]
@@ -33,6 +34,7 @@ def test_a_finished_combination_is_skipped(tmp_path):
 
 @pytest.mark.parametrize("argv,message", [(["--tasks", "cube"], "task 'cube'"),
                                           (["--methods", "greedy"], "method 'greedy'")])
+@pytest.mark.fast
 def test_bad_arguments_fail_in_one_line_before_compiling(argv, message):
     with pytest.raises(ValueError, match=message):
         sweep.main(argv + ["--out", "/nonexistent/x"])

@@ -49,6 +49,7 @@ def test_a_copy_of_the_template_trains_with_one_registry_line(wall_registered, t
     assert rows[-1]["contact_rate"] is not None
 
 
+@pytest.mark.fast
 def test_a_task_must_define_its_object_and_policy():
     class NoPolicy(base.Task):
         name, property_name = "nopolicy", "x_m"
@@ -60,6 +61,7 @@ def test_a_task_must_define_its_object_and_policy():
         NoPolicy()
 
 
+@pytest.mark.fast
 def test_a_bad_registry_entry_is_one_line():
     base.register_task("ghost", "no_such_module_here:Ghost")
     try:

@@ -93,6 +93,7 @@ def test_nan_batch_is_skipped_and_counted_without_touching_params():
         data.validate_batch(state.params.config, bad)
 
 
+@pytest.mark.fast
 def test_bad_data_raises_clear_errors():
     params, dataset, state = _setup()
     config = params.config
@@ -181,6 +182,7 @@ def test_belief_stride_stores_every_kth_belief_and_samples_starts_on_the_grid():
         np.testing.assert_array_equal(batch.belief0.cov[b], full.beliefs.cov[e, start])
 
 
+@pytest.mark.fast
 def test_metric_means_leave_out_skipped_steps():
     """A skipped step's non-finite loss is never averaged into the reported train metrics."""
     metrics = {"loss": np.array([1.0, np.nan, 3.0]), "skipped": np.array([0, 1, 0])}
