@@ -14,9 +14,9 @@ import argparse
 import dataclasses
 
 import jax
-import numpy as np
 
 from activetouch.collect import Collector, rest_observation
+from activetouch.metrics import contact_rate as informative_fraction
 from activetouch.models import init_params
 from activetouch.presets import CPU_TASKS, cpu_config
 
@@ -28,7 +28,7 @@ def contact_rate(task: str, rho: float, episodes: int, seed: int) -> float:
     collector = Collector(config, episodes, rest_observation(config))
     try:
         params = init_params(jax.random.key(seed), config.model)
-        return float(np.mean(collector(params, jax.random.key(seed + 1)).informative))
+        return informative_fraction(collector(params, jax.random.key(seed + 1)))
     finally:
         collector.close()
 

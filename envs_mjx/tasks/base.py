@@ -235,6 +235,22 @@ def contact_pair(geom1: str, geom2: str, friction: float) -> str:
     return f'<pair geom1="{geom1}" geom2="{geom2}" friction="{friction} {friction} 0.005 0.0001 0.0001"/>'
 
 
+def finger_pair(geom: str, friction: float) -> str:
+    """A `<pair>` between the fingertip and `geom` for a nearly frictionless push: friction 0 gives
+    condim 1 (no tangential force); otherwise condim 3 with `friction` sliding both ways and
+    0.0001 torsional and rolling friction. Check the value with `validate_finger_friction`."""
+    attrs = (f'condim="3" friction="{friction:.9g} {friction:.9g} 0.0001 0.0001 0.0001"' if friction > 0
+             else 'condim="1"')
+    return f'<pair geom1="{FINGER_GEOM}" geom2="{geom}" {attrs}/>'
+
+
+def validate_finger_friction(friction: float) -> None:
+    """`finger_pair`'s friction must be 0 or in [0.01, 10): MJX's float32 solver returns NaN for
+    pyramidal pairs with friction 1e-3. One-line ValueError naming `finger_friction` otherwise."""
+    if not (friction == 0 or 0.01 <= friction < 10):
+        raise ValueError(f"finger_friction must be 0 (frictionless) or in [0.01, 10), got {friction}")
+
+
 # -- small helpers tasks use to address the compiled model (host-side, static ints) --------------
 def body_id(model: mujoco.MjModel, name: str) -> int:
     i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)

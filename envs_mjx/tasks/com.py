@@ -32,8 +32,8 @@ import mujoco
 import numpy as np
 
 from envs_mjx.tasks import toppling_physics as tp
-from envs_mjx.tasks.base import (FINGER_GEOM, FINGER_RADIUS_M, TABLE_GEOM, TABLE_TOP_Z, Task, TaskConfig, body_id,
-                                 contact_pair, free_joint_tilt_rad)
+from envs_mjx.tasks.base import (FINGER_RADIUS_M, TABLE_GEOM, TABLE_TOP_Z, Task, TaskConfig, body_id, contact_pair,
+                                 finger_pair, free_joint_tilt_rad, validate_finger_friction)
 
 BOX_BODY, PLATE_BODY, BOX_GEOM, FREE_JOINT = "com_box", "com_plate", "com_box", "com_box_joint"
 TIPPED_DEG = 10.0  # tilt beyond which the box has tipped (informative_contact)
@@ -85,8 +85,7 @@ class ComConfig(TaskConfig):
         if not lever < self.table_friction:
             raise ValueError(f"table_friction {self.table_friction} must exceed (a - d_min) / push_height_m = "
                              f"{lever:.3f}, or the lowest-offset boxes slide instead of tipping")
-        if not (self.finger_friction == 0 or 0.01 <= self.finger_friction < 10):
-            raise ValueError(f"finger_friction must be 0 (frictionless) or in [0.01, 10), got {self.finger_friction}")
+        validate_finger_friction(self.finger_friction)
         if not self.start_tip_pos_m[0] < self.box_xy_m[0] - a - FINGER_RADIUS_M:
             raise ValueError(f"start_tip_pos_m must start behind the box's back face, got {self.start_tip_pos_m}")
 
@@ -132,11 +131,7 @@ class ComTask(Task):
 
     def mjcf_contact(self) -> str:
         c = self.config
-        mu_f = c.finger_friction
-        finger = (f'<pair geom1="{FINGER_GEOM}" geom2="{BOX_GEOM}" condim="3" '
-                  f'friction="{mu_f} {mu_f} 0.0001 0.0001 0.0001"/>' if mu_f > 0
-                  else f'<pair geom1="{FINGER_GEOM}" geom2="{BOX_GEOM}" condim="1"/>')
-        return finger + contact_pair(BOX_GEOM, TABLE_GEOM, c.table_friction)
+        return finger_pair(BOX_GEOM, c.finger_friction) + contact_pair(BOX_GEOM, TABLE_GEOM, c.table_friction)
 
     # -- per-episode randomisation --------------------------------------------------------------
     @staticmethod

@@ -39,8 +39,9 @@ import mujoco
 import numpy as np
 
 from envs_mjx.tasks import toppling_physics as tp
-from envs_mjx.tasks.base import (FINGER_GEOM, FINGER_RADIUS_M, TABLE_GEOM, TABLE_TOP_Z, Task,
-                                 TaskConfig, free_joint_tilt_rad, joint_qpos_slice)
+from envs_mjx.tasks.base import (FINGER_RADIUS_M, TABLE_GEOM, TABLE_TOP_Z, Task,
+                                 TaskConfig, finger_pair, free_joint_tilt_rad, joint_qpos_slice,
+                                 validate_finger_friction)
 
 UPRIGHT_BODY, FOOT_BODY = "lobject", "lobject_foot_body"
 UPRIGHT_GEOM, FOOT_GEOM = "lobject_upright", "lobject_foot"
@@ -122,8 +123,7 @@ class TopplingConfig(TaskConfig):
                 raise ValueError(f"{f} must be finite and > 0, got {getattr(self, f)}")
         if len(self.table_solref) != 2 or not all(np.isfinite(x) and x > 0 for x in self.table_solref):
             raise ValueError(f"table_solref must be (timeconst s, dampratio), both > 0, got {self.table_solref}")
-        if not (self.finger_friction == 0 or 0.01 <= self.finger_friction < 10):
-            raise ValueError(f"finger_friction must be 0 (frictionless) or in [0.01, 10), got {self.finger_friction}")
+        validate_finger_friction(self.finger_friction)
         if not self.foot_thickness_m < h:
             raise ValueError(f"foot_thickness_m must be below the upright's height {h}, got {self.foot_thickness_m}")
         if not lo >= FINGER_RADIUS_M + 0.015:
@@ -227,14 +227,10 @@ class TopplingTask(Task):
     def mjcf_contact(self) -> str:
         """Finger-object: finger_friction (0: frictionless, condim 1); object-table: table_friction."""
         c = self.config
-        mu_f = c.finger_friction
-        finger = (f'condim="3" friction="{mu_f:.9g} {mu_f:.9g} 0.0001 0.0001 0.0001"' if mu_f > 0
-                  else 'condim="1"')
         table = (f'friction="{c.table_friction:.9g} {c.table_friction:.9g} 0.005 0.0001 0.0001" '
                  f'solref="{c.table_solref[0]:.9g} {c.table_solref[1]:.9g}"')
-        return (f'<pair geom1="{FINGER_GEOM}" geom2="{UPRIGHT_GEOM}" {finger}/>'
-                f'<pair geom1="{FINGER_GEOM}" geom2="{FOOT_GEOM}" {finger}/>'
-                f'<pair geom1="{UPRIGHT_GEOM}" geom2="{TABLE_GEOM}" {table}/>'
+        return (finger_pair(UPRIGHT_GEOM, c.finger_friction) + finger_pair(FOOT_GEOM, c.finger_friction)
+                + f'<pair geom1="{UPRIGHT_GEOM}" geom2="{TABLE_GEOM}" {table}/>'
                 f'<pair geom1="{FOOT_GEOM}" geom2="{TABLE_GEOM}" {table}/>')
 
     # -- per-episode randomisation --------------------------------------------------------------
