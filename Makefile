@@ -46,4 +46,4 @@ bench: $(STAMP)
 	$(PY) -m activetouch bench all --json | tee bench_results/bench.jsonl
 
 clean:
-	rm -rf $(VENV) *.egg-info .pytest_cache
+	rm -rf $(VENV) *.egg-info .pytest_cache .cache

@@ -23,6 +23,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="runs/demo", help="output directory (default runs/demo)")
     demo.add_argument("--final-episodes", type=int, default=100,
                       help="episodes of the final evaluation of both methods (default 100)")
+    demo.add_argument("--config", action="append", default=[], metavar="KEY=VALUE",
+                      help="override a field of the demo's config (activetouch/presets.py: demo_config) for "
+                           "both methods, e.g. plan.candidates=waypoint (repeatable)")
 
     from activetouch.cli_run import add_eval_parser, add_plot_parser, add_train_parser
 
@@ -52,11 +55,18 @@ def main(argv: list[str] | None = None) -> None:
     if args.command == "demo":
         from activetouch.demo import main as demo_main
 
-        if args.final_episodes < 2:
-            from activetouch.cli_run import _fail
+        from activetouch.cli_run import _fail
+        from activetouch.loop_config import apply_overrides
+        from activetouch.presets import demo_config
 
+        if args.final_episodes < 2:
             sys.exit(_fail(f"--final-episodes must be >= 2, got {args.final_episodes}"))
-        demo_main(seed=args.seed, out_dir=args.out, final_episodes=args.final_episodes)
+        try:  # validated before anything compiles
+            apply_overrides(demo_config("mpc", args.seed), args.config).resolved()
+        except (ValueError, TypeError) as e:
+            sys.exit(_fail(str(e)))
+        demo_main(seed=args.seed, out_dir=args.out, final_episodes=args.final_episodes,
+                  config_overrides=args.config)
     elif args.command in ("train", "eval", "plot"):
         from activetouch.cli_run import run_command
 

@@ -13,14 +13,19 @@ import sys
 
 
 def add_train_parser(sub) -> None:
+    from activetouch.loop_config import BACKENDS, LoopConfig, methods
+    from envs_mjx.tasks.base import task_names
+
+    d = LoopConfig()
     p = sub.add_parser("train", help="train the method (collect, train, refresh, evaluate, checkpoint)",
                        description="Train on a task; writes OUT/metrics.jsonl, OUT/checkpoints, OUT/episodes.")
-    p.add_argument("--task", default=None, help="mass | height | toppling (| height_real); default height")
-    p.add_argument("--method", default=None, help="mpc (default) | hand | random | td3")
-    p.add_argument("--steps", type=int, default=None, help="env steps of training (default 100000)")
-    p.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
+    p.add_argument("--task", default=None, help=f"{' | '.join(task_names())}; default {d.task}")
+    p.add_argument("--method", default=None, help=f"{' | '.join(methods())}; default {d.method}")
+    p.add_argument("--steps", type=int, default=None, help=f"env steps of training (default {d.steps})")
+    p.add_argument("--seed", type=int, default=None, help=f"random seed (default {d.seed})")
     p.add_argument("--out", default=None, help="run directory (required unless --dry-run)")
-    p.add_argument("--backend", default=None, help="c (C MuJoCo, CPU; default) | mjx (one compiled scan per epoch)")
+    p.add_argument("--backend", default=None, help=f"{' | '.join(BACKENDS)} (c: C MuJoCo on the CPU, a host loop; "
+                   f"mjx: one compiled scan per epoch); default {d.backend}")
     p.add_argument("--config", action="append", default=[], metavar="KEY=VALUE",
                    help="override a LoopConfig field, e.g. batch=64 model.latent_dim=32 plan.horizon=5 "
                         "train.seq_len=8 (repeatable; for td3: TD3Config fields)")
@@ -90,6 +95,7 @@ def _train(args) -> int:
     else:
         try:
             config = train_config(args)
+            config.resolved()  # the task-derived fields are checked too, before anything is built
         except (ValueError, TypeError) as e:
             return _fail(str(e))
         if os.path.isdir(os.path.join(args.out, "checkpoints")):

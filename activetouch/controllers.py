@@ -50,16 +50,26 @@ def mpc_controller(config, task) -> Controller:
 
 
 def random_controller(config, task) -> Controller:
-    """One random-walk step of the planner's candidate distribution (the random-policy + estimator
-    baseline). Carry f32[3]: the walk's current raw value."""
-    from activetouch.mpc import executable_actions, sample_walks
+    """One step of the planner's candidate distribution (the random-policy + estimator baseline).
+    plan.candidates "walk": one random-walk step; carry f32[3], the walk's current raw value.
+    "waypoint": random waypoint motion, a reach for a target uniform in the workspace box that is
+    redrawn at t = 0 and with probability plan.waypoint_switch_prob each step; carry f32[3], the target."""
+    from activetouch.mpc import executable_actions, reach_actions, sample_walks, uniform_in_box
 
     one_step = config.plan.replace(horizon=1, num_candidates=1, cem_iterations=0)
 
-    def act(params, belief, obs_input, walk, key):
+    def walk_act(params, belief, obs_input, walk, key):
         step = sample_walks(key, one_step, 3, 1, walk)
         return executable_actions(step, one_step, obs_input.tip)[0, 0], step[0, 0]
 
+    def waypoint_act(params, belief, obs_input, target, key):
+        k_target, k_switch = jax.random.split(key)
+        switch = (obs_input.t == 0) | (jax.random.uniform(k_switch) < one_step.waypoint_switch_prob)
+        target = jnp.where(switch, uniform_in_box(k_target, one_step, ()), target)
+        reach = reach_actions(target[None], obs_input.tip, one_step)
+        return executable_actions(reach, one_step, obs_input.tip)[0, 0], target
+
+    act = waypoint_act if one_step.candidates == "waypoint" else walk_act
     return Controller(lambda batch: jnp.zeros((batch, 3), jnp.float32), act)
 
 

@@ -76,15 +76,19 @@ def final_evaluation(run, episodes: int, return_episodes: bool = False):
     return (summary, collected) if return_episodes else summary
 
 
-def main(seed: int = 0, out_dir: str = "runs/demo", final_episodes: int = 100, **overrides) -> dict:
+def main(seed: int = 0, out_dir: str = "runs/demo", final_episodes: int = 100,
+         config_overrides: tuple[str, ...] = (), **overrides) -> dict:
+    """The demo; `config_overrides`: `key=value` overrides of demo_config (the CLI's --config),
+    `overrides`: LoopConfig fields; both apply to both methods."""
     from activetouch.loop import Run
+    from activetouch.loop_config import apply_overrides
 
     t_start = time.perf_counter()
     shutil.rmtree(out_dir, ignore_errors=True)
     results, finals = {}, {}
     print("activetouch demo: height task, learned EKF + information-gathering MPC vs random policy + estimator")
     for method in ("mpc", "random"):
-        config = dataclasses.replace(demo_config(method, seed), **overrides)
+        config = dataclasses.replace(apply_overrides(demo_config(method, seed), list(config_overrides)), **overrides)
         print(f"[{method}] training {config.steps} env steps ({config.iterations} iterations of {config.batch} "
               f"episodes x {config.horizon} steps), evaluating every {config.eval_every} env steps")
         run = Run.create(config, os.path.join(out_dir, method))

@@ -26,8 +26,8 @@ def methods() -> tuple[str, ...]:
 class LoopConfig:
     """One training run. Counts in env steps; `episode_steps=None` keeps the task's default.
 
-    model.property_low/high are overwritten by the task's property range (`resolved`); the
-    planner's workspace box is the task's safety box (TaskConfig.workspace_low_m/high_m, else the
+    model.property_low/high are the task's property range, filled in by `resolved` (a different
+    explicit setting is refused: the range is the task's); the planner's workspace box is the task's safety box (TaskConfig.workspace_low_m/high_m, else the
     robot's workspace) unless plan.workspace_low_m/high_m are set.
     """
 
@@ -47,8 +47,8 @@ class LoopConfig:
     nthread: int = 2  # C backend threads
     checkpoint_keep: int = 2
     warm_start: bool = False  # mpc: seed one candidate with the previous plan, shifted (beyond the paper)
-    # mpc: the first `explore_steps` env steps are collected by the random controller (the same
-    # random walk as the candidates) instead of the planner, whose untrained model's plans are
+    # mpc: the first `explore_steps` env steps are collected by the random controller (random
+    # motion from the planner's candidate distribution, plan.candidates) instead of the planner, whose untrained model's plans are
     # arbitrary anyway (beyond the paper; 0 = the paper). Evaluations always use the planner.
     explore_steps: int = 0
     # mpc: after explore_steps, this many of each iteration's `batch` training episodes are
@@ -109,20 +109,25 @@ class LoopConfig:
         return {} if self.episode_steps is None else {"episode_steps": self.episode_steps}
 
     def resolved(self) -> "LoopConfig":
-        """model.property_low/high set to the task's range; the plan's workspace box, if unset, to
-        the box the robot's targets are clipped into (the task's safety box)."""
+        """model.property_low/high set to the task's range (from ModelConfig's defaults 0 and 1; any
+        other value must already be that range, else a one-line ValueError); the plan's workspace
+        box, if unset, to the box the robot's targets are clipped into (the task's safety box)."""
         from envs_mjx.robot import RobotConfig
         from envs_mjx.tasks.base import get_task_class
         from envs_mjx.world import workspace_box
 
         task_config = dataclasses.replace(get_task_class(self.task).default_config(), **self.env_overrides())
-        lo, hi = task_config.property_range
+        lo, hi = float(task_config.property_range[0]), float(task_config.property_range[1])
+        given = (self.model.property_low, self.model.property_high)
+        default = (ModelConfig.property_low, ModelConfig.property_high)
+        if given not in (default, (lo, hi)):
+            raise ValueError(f"model.property_low/high {given} differ from the {self.task} task's property range "
+                             f"{(lo, hi)}, which they are set from; leave them unset")
         plan = self.plan
         if plan.workspace_low_m is None:
             low, high = workspace_box(task_config, RobotConfig())
             plan = plan.replace(workspace_low_m=low, workspace_high_m=high)
-        return dataclasses.replace(self, model=self.model.replace(property_low=float(lo), property_high=float(hi)),
-                                   plan=plan)
+        return dataclasses.replace(self, model=self.model.replace(property_low=lo, property_high=hi), plan=plan)
 
 
 def _task_default_steps(task: str) -> int:

@@ -11,6 +11,10 @@
    commanded target, summed over steps); rho > 0 makes the delta itself persistent, the walk
    starting from `walk_start` (the raw r of the action just executed: a controller's memory), so
    that executed actions under an uninformative cost form the same walk.
+1b. With `candidates="waypoint"` (beyond the paper) candidate k instead reaches straight for a
+   target g_k drawn uniformly in the workspace box: a_t = clip(g_k - p_t, +-action_limit_m) along
+   the predicted tip path p_{t+1} = p_t + tip_gain a_t (`sample_waypoints`). The warm start and
+   the clips are those of the walk.
 2. One simulated world per plan (common random numbers, default): a state x_0 ~ b_0 and process
    and observation noise shared by all K candidates, so candidates differ only by their actions.
 3. For every candidate, the fused belief rollout (`activetouch.belief_rollout`) gives
@@ -56,6 +60,9 @@ from activetouch.belief_rollout import (
 )
 
 
+CANDIDATE_KINDS = ("walk", "waypoint")
+
+
 @dataclass(frozen=True)
 class PlanConfig:
     """Planner settings. Lengths in metres; `horizon` in env steps (the paper gives none)."""
@@ -69,6 +76,16 @@ class PlanConfig:
     # while i.i.d. deltas mostly cancel: rho > 0 lets candidates travel (beyond the paper, which
     # gives only the walk's 10 cm std).
     action_correlation: float = 0.0
+    # "walk": the paper's random-walk candidates (module doc 1). "waypoint" (beyond the paper): each
+    # candidate reaches straight for a target drawn uniformly in the workspace box (module doc 1b),
+    # so that every candidate travels (a walk's i.i.d. deltas mostly cancel) and the K candidates
+    # cover the box within the horizon; needs tip_position and a workspace box.
+    candidates: str = "walk"
+    # The random controller's waypoint motion (candidates="waypoint"): each env step, a new target
+    # with this probability (and at t = 0). 0.2 (5 steps per target on average): random waypoint
+    # motion then makes the informative contact in 44-46 % of episodes on height, mass and friction,
+    # against 5-19 % for the random walk (experiments/random_reach.py).
+    waypoint_switch_prob: float = 0.2
     # Tip displacement per commanded metre per env step in free motion (measured on the robot's
     # servo: tests/test_envs_robot.py), used only to predict the tip path for the workspace clip.
     tip_gain: float = 0.22
@@ -93,6 +110,10 @@ class PlanConfig:
                 raise ValueError(f"PlanConfig.{name} must be an int >= 1, got {value!r}")
         if not 0.0 <= self.action_correlation < 1.0:
             raise ValueError(f"PlanConfig.action_correlation must be in [0, 1), got {self.action_correlation!r}")
+        if self.candidates not in CANDIDATE_KINDS:
+            raise ValueError(f"PlanConfig.candidates must be one of {CANDIDATE_KINDS}, got {self.candidates!r}")
+        if not 0.0 <= self.waypoint_switch_prob <= 1.0:
+            raise ValueError(f"PlanConfig.waypoint_switch_prob must be in [0, 1], got {self.waypoint_switch_prob!r}")
         if not 0.0 < self.tip_gain <= 1.0:
             raise ValueError(f"PlanConfig.tip_gain must be in (0, 1], got {self.tip_gain!r}")
         for name in ("action_std_m", "action_limit_m", "cem_min_std_m"):
@@ -200,6 +221,34 @@ def sample_walks(key, config: PlanConfig, action_dim: int, num=None, walk_start=
     return jnp.swapaxes(walks, 0, 1)
 
 
+def reach_actions(targets, tip_position, config: PlanConfig):
+    """Straight reaches f32[N, H, A] from tip_position f32[A] to targets f32[N, A] (m): each step
+    the per-axis-clipped delta to the target along the predicted tip path (module doc 1b)."""
+    lim = config.action_limit_m
+
+    def step(p, _):
+        a = jnp.clip(targets - p, -lim, lim)
+        return p + config.tip_gain * a, a
+
+    tip = jnp.broadcast_to(jnp.asarray(tip_position, targets.dtype), targets.shape)
+    _, actions = jax.lax.scan(step, tip, None, length=config.horizon)
+    return jnp.swapaxes(actions, 0, 1)
+
+
+def uniform_in_box(key, config: PlanConfig, shape, dtype=jnp.float32):
+    """Points f32[*shape, A] uniform in the workspace box (m)."""
+    low = jnp.asarray(config.workspace_low_m, dtype)
+    high = jnp.asarray(config.workspace_high_m, dtype)
+    u = jax.random.uniform(key, tuple(shape) + low.shape, dtype)
+    return jnp.broadcast_to(low, u.shape) + jnp.broadcast_to(high - low, u.shape) * u
+
+
+def sample_waypoints(key, config: PlanConfig, tip_position, num=None, dtype=jnp.float32):
+    """Waypoint candidates f32[num, H, A] (module doc 1b): reaches to targets uniform in the box."""
+    num = config.num_candidates if num is None else num
+    return reach_actions(uniform_in_box(key, config, (num,), dtype), tip_position, config)
+
+
 def sample_candidates(key, config: PlanConfig, action_dim: int, tip_position=None, num=None, dtype=jnp.float32,
                       walk_start=None):
     """Random-walk candidates f32[num, H, A] (num defaults to K), clipped (see module doc)."""
@@ -273,6 +322,9 @@ def _check_inputs(params, belief, config: PlanConfig, tip_position, warm_start, 
         raise ValueError(f"warm_start must be f32[{config.horizon},{c.action_dim}], got {warm_start.shape}")
     if walk_start is not None and jnp.shape(walk_start) != (c.action_dim,):
         raise ValueError(f"walk_start must be f32[{c.action_dim}], got {jnp.shape(walk_start)}")
+    if config.candidates == "waypoint" and (tip_position is None or config.workspace_low_m is None):
+        raise ValueError("PlanConfig.candidates='waypoint' needs tip_position and a workspace box "
+                         "(workspace_low_m/high_m)")
     if tip_position is not None:
         if config.workspace_low_m is None:
             raise ValueError("tip_position given but PlanConfig has no workspace box (workspace_low_m/high_m)")
@@ -306,8 +358,11 @@ def plan(params, belief, key, config: PlanConfig = PlanConfig(), *, tip_position
     worlds = _worlds(k_worlds, params, belief, config, num_worlds)
     round_keys = jax.random.split(k_cand, len(config.round_sizes))
 
-    # Round 0: the paper's random-walk candidates (plus the shifted previous plan).
-    walks = sample_walks(round_keys[0], config, a_dim, config.round_sizes[0], walk_start, dtype)
+    # Round 0: the paper's random-walk candidates, or waypoint reaches (plus the shifted previous plan).
+    if config.candidates == "waypoint":
+        walks = sample_waypoints(round_keys[0], config, tip_position, config.round_sizes[0], dtype)
+    else:
+        walks = sample_walks(round_keys[0], config, a_dim, config.round_sizes[0], walk_start, dtype)
     if warm_start is not None:
         walks = walks.at[0].set(shift_sequence(warm_start.astype(dtype)))
     candidates = executable_actions(walks, config, tip_position)

@@ -59,17 +59,23 @@ def cpu_config(task: str = "height", method: str = "mpc", seed: int = 0, steps: 
                           # against the property NLL; every variant that beat the default used it
                           # (README "Learning on the CPU", the variants table).
                           loss=LossConfig(alpha=0.01)),
-        # H = 20 steps (1 s; the paper gives no horizon).
-        plan=PlanConfig(num_candidates=64, horizon=20),
+        # H = 20 steps (1 s; the paper gives no horizon). Waypoint candidates (beyond the paper;
+        # PlanConfig.candidates): every candidate reaches for a target uniform in the task's safety
+        # box, so that the K candidates cover it within the horizon, and the random controller (the
+        # baseline and the exploration episodes) moves between such targets. On height they took
+        # the planner from 0.0236 to 0.0094 m (seed 0, 100 final episodes; README "Waypoint candidates").
+        plan=PlanConfig(num_candidates=64, horizon=20, candidates="waypoint"),
     )
     return config
 
 
 def demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:
     """`make demo`'s config: the height task's CPU config at DEMO_STEPS env steps, with 100 train
-    steps per iteration, the default loss weight (alpha 0.1) and no exploration, so that it runs
-    in minutes."""
+    steps per iteration, the default loss weight (alpha 0.1), no exploration and the paper's
+    random-walk candidates, so that it runs in minutes. (At this budget waypoint candidates lose
+    to random waypoints: README "The demo".)"""
     config = cpu_config("height", method, seed, steps=DEMO_STEPS)
     return dataclasses.replace(config, train_steps=100, explore_steps=0, explore_episodes=0,
-                               train=dataclasses.replace(config.train, loss=LossConfig()))
+                               train=dataclasses.replace(config.train, loss=LossConfig()),
+                               plan=config.plan.replace(candidates="walk"))
 

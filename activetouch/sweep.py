@@ -88,7 +88,8 @@ def _load_finals(out: str) -> list[dict]:
 
 def summary_markdown(finals: list[dict]) -> str:
     """A table per task: per method the MAE over seeds (mean and per seed, +- its 100-episode
-    standard error), the informative-contact rate and wall time; per seed, MPC's gap to random
+    standard error), the informative-contact rate, the non-finite episodes per seed (left out
+    of that run's MAE) and wall time; per seed, MPC's gap to random
     in standard errors and its ratio to hand."""
     lines = []
     by_task: dict = {}
@@ -99,16 +100,20 @@ def summary_markdown(finals: list[dict]) -> str:
         low, high = get_task_class(task).default_config().property_range
         span = high - low  # MAE / range: comparable across properties
         lines += [f"### {task}", "",
-                  "| method | seeds | mean MAE | MAE / range | per seed: MAE +- SE | contact rate | wall s per run |",
-                  "|---|---|---|---|---|---|---|"]
+                  "| method | seeds | mean MAE | MAE / range | per seed: MAE +- SE | contact rate | non-finite episodes "
+                  "| wall s per run |",
+                  "|---|---|---|---|---|---|---|---|"]
         for method in sorted(methods):
             runs = [methods[method][s] for s in sorted(methods[method])]
             per_seed = ", ".join(f"{r['mae']:.4f} +- {r['mae_se']:.4f}" for r in runs)
             contact = [r["contact_rate"] for r in runs if r["contact_rate"] is not None]
             contact_txt = f"{np.mean(contact):.2f}" if contact else "-"
             mean_mae = np.mean([r["mae"] for r in runs])
+            # episodes whose estimate was not finite: reported here, left out of their run's MAE
+            nan_eps = [r.get("eval_nan_episodes", 0) for r in runs]
+            nan_txt = ", ".join(map(str, nan_eps)) if any(nan_eps) else "0"
             lines.append(f"| {method} | {len(runs)} | {mean_mae:.4f} | {mean_mae / span:.3f} | {per_seed} | "
-                         f"{contact_txt} | {np.median([r['wall_s'] for r in runs]):.0f} |")
+                         f"{contact_txt} | {nan_txt} | {np.median([r['wall_s'] for r in runs]):.0f} |")
         mpc = methods.get("mpc", {})
         verdicts = []
         for seed in sorted(mpc):
@@ -117,7 +122,8 @@ def summary_markdown(finals: list[dict]) -> str:
                 parts.append(f"mpc below random by {gap_in_se(mpc[seed], methods['random'][seed]):+.1f} SE")
             if seed in methods.get("hand", {}):
                 parts.append(f"mpc / hand = {mpc[seed]['mae'] / methods['hand'][seed]['mae']:.2f}")
-            verdicts.append(parts[0] + " " + ", ".join(parts[1:]))
+            if len(parts) > 1:
+                verdicts.append(parts[0] + " " + ", ".join(parts[1:]))
         if verdicts:
             lines += ["", "; ".join(verdicts)]
         lines.append("")

@@ -1,11 +1,13 @@
-"""How often random motions make the informative contact, per task and walk correlation rho.
+"""How often random motions make the informative contact, per task and kind of random motion.
 
-The random-policy baseline and the planner's candidates share one random walk (activetouch.mpc,
-`PlanConfig.action_correlation`); this counts, for each task's CPU config, the fraction of
-random-motion episodes with the task's informative contact (Task.informative_contact), i.e. how
-much of the self-collected data can teach the model anything. No training; C backend.
+The random-policy baseline draws from the planner's candidate distribution (activetouch.mpc):
+a random walk with correlation rho (`PlanConfig.action_correlation`), or random waypoint motion
+with target switch probability p (`candidates="waypoint"`, `waypoint_switch_prob`). This counts,
+for each task's CPU config, the fraction of random-motion episodes with the task's informative
+contact (Task.informative_contact), i.e. how much of the self-collected data can teach the model
+anything. No training; C backend.
 
-    python experiments/random_reach.py --tasks height mass --rhos 0 0.5 0.8 --episodes 160
+    python experiments/random_reach.py --tasks height mass --rhos 0 0.5 0.8 --switch-probs 0.05 0.2 --episodes 160
 """
 
 from __future__ import annotations
@@ -21,10 +23,11 @@ from activetouch.models import init_params
 from activetouch.presets import CPU_TASKS, cpu_config
 
 
-def contact_rate(task: str, rho: float, episodes: int, seed: int) -> float:
-    """Fraction of `episodes` random-walk episodes (walk correlation rho) with the informative contact."""
+def contact_rate(task: str, plan_changes: dict, episodes: int, seed: int) -> float:
+    """Fraction of `episodes` random-motion episodes (the CPU config's plan with `plan_changes`)
+    with the informative contact."""
     config = cpu_config(task, "random", seed)
-    config = dataclasses.replace(config, plan=config.plan.replace(action_correlation=rho)).resolved()
+    config = dataclasses.replace(config, plan=config.plan.replace(**plan_changes)).resolved()
     collector = Collector(config, episodes, rest_observation(config))
     try:
         params = init_params(jax.random.key(seed), config.model)
@@ -36,14 +39,17 @@ def contact_rate(task: str, rho: float, episodes: int, seed: int) -> float:
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--tasks", nargs="+", default=list(CPU_TASKS), choices=CPU_TASKS)
-    p.add_argument("--rhos", nargs="+", type=float, default=[0.0, 0.5, 0.8, 0.9])
+    p.add_argument("--rhos", nargs="*", type=float, default=[0.0, 0.5, 0.8, 0.95])
+    p.add_argument("--switch-probs", nargs="*", type=float, default=[0.05, 0.2, 0.4])
     p.add_argument("--episodes", type=int, default=160)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
-    print("| task | " + " | ".join(f"rho {r:g}" for r in args.rhos) + " |")
-    print("|---|" + "---|" * len(args.rhos))
+    variants = {f"walk rho {r:g}": dict(candidates="walk", action_correlation=r) for r in args.rhos}
+    variants |= {f"waypoint p {p:g}": dict(candidates="waypoint", waypoint_switch_prob=p) for p in args.switch_probs}
+    print("| task | " + " | ".join(variants) + " |")
+    print("|---|" + "---|" * len(variants))
     for task in args.tasks:
-        rates = [contact_rate(task, rho, args.episodes, args.seed) for rho in args.rhos]
+        rates = [contact_rate(task, changes, args.episodes, args.seed) for changes in variants.values()]
         print(f"| {task} | " + " | ".join(f"{r:.2f}" for r in rates) + " |", flush=True)
 
 

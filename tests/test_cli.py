@@ -23,7 +23,11 @@ TINY_ARGS = ["--task", "height", "--method", "random", "--seed", "3", "--config"
 def test_help_of_every_subcommand(command, capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(command + ["--help"])
-    assert e.value.code == 0 and "usage: activetouch" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert e.value.code == 0 and "usage: activetouch" in out
+    if command == ["train"]:  # the choices come from the registries
+        from envs_mjx.tasks.base import task_names
+        assert all(name in " ".join(out.split()) for name in task_names() + ("td3",))
 
 
 @pytest.mark.parametrize("args, field", [
@@ -38,6 +42,8 @@ def test_help_of_every_subcommand(command, capsys):
     (["--backend", "gpu"], "backend"),
     (["--config", "matmul_precision=tf32"], "matmul_precision"),
     (["--config", "plan.small_solve=qr"], "small_solve"),
+    (["--config", "plan.candidates=grid"], "candidates"),
+    (["--config", "model.property_high=0.5"], "property_low/high"),  # the task's range is not overwritten
 ])
 @pytest.mark.fast
 def test_bad_config_fails_with_one_line_naming_the_field(args, field, tmp_path, capsys):

@@ -4,10 +4,13 @@ CONTROLLERS, and the loop collects, trains and evaluates with it unchanged."""
 import dataclasses
 import json
 
+import jax
 import jax.numpy as jnp
+import numpy as np
+import pytest
 
 from activetouch import controllers
-from activetouch.controllers import Controller
+from activetouch.controllers import Controller, ObsInput
 from activetouch.loop import Run
 from tests.test_loop import TINY
 
@@ -32,3 +35,29 @@ def test_a_new_controller_runs_through_the_loop(tmp_path):
     with open(tmp_path / "metrics.jsonl") as f:
         assert [json.loads(line)["method"] for line in f] == ["still", "still"]
     assert rows[-1]["contact_rate"] == 0.0
+
+
+@pytest.mark.fast
+def test_random_waypoint_motion_reaches_for_a_target_it_keeps_until_a_switch():
+    """plan.candidates='waypoint': the random controller draws its target in the box at t = 0,
+    keeps it while no switch comes (probability 0 here) and steps toward it within the limit."""
+    config = dataclasses.replace(TINY, method="random",
+                                 plan=TINY.plan.replace(candidates="waypoint", waypoint_switch_prob=0.0)).resolved()
+    c = controllers.make_controller(config, task=None)
+    low, high = np.array(config.plan.workspace_low_m), np.array(config.plan.workspace_high_m)
+    tip, obs = jnp.asarray((low + high) / 2, jnp.float32), jnp.zeros(13, jnp.float32)
+    target = c.init(1)[0]
+    for t in range(4):
+        action, new = c.act(None, None, ObsInput(tip, jnp.int32(t), obs), target, jax.random.key(t))
+        if t == 0:
+            assert np.all(np.asarray(new) >= low) and np.all(np.asarray(new) <= high)
+        else:
+            np.testing.assert_array_equal(new, target)
+        lim = config.plan.action_limit_m
+        np.testing.assert_allclose(action, np.clip(np.asarray(new) - np.asarray(tip), -lim, lim), atol=1e-6)
+        target, tip = new, tip + config.plan.tip_gain * action
+    always = dataclasses.replace(config, plan=config.plan.replace(waypoint_switch_prob=1.0))
+    c1 = controllers.make_controller(always, task=None)
+    _, a = c1.act(None, None, ObsInput(tip, jnp.int32(3), obs), target, jax.random.key(0))
+    _, b = c1.act(None, None, ObsInput(tip, jnp.int32(3), obs), target, jax.random.key(1))
+    assert not np.array_equal(np.asarray(a), np.asarray(b))  # a new target every step

@@ -18,7 +18,15 @@ from activetouch.belief_rollout import (
 )
 from activetouch.config import ModelConfig
 from activetouch.contact_zone import ContactZoneModel, run_episode
-from activetouch.mpc import PlanConfig, clip_to_workspace, plan, plan_batch, sample_candidates, sample_walks
+from activetouch.mpc import (
+    PlanConfig,
+    clip_to_workspace,
+    plan,
+    plan_batch,
+    sample_candidates,
+    sample_walks,
+    sample_waypoints,
+)
 
 SMALL = ModelConfig(latent_dim=16, obs_dim=5, action_dim=3, hidden_dim=16, n_layers=3)
 
@@ -171,9 +179,46 @@ def test_correlated_walk_has_the_configured_spread_persistence_and_start():
                                   sample_walks(jax.random.key(3), iid, 3))
 
 
+BOX = dict(workspace_low_m=(-0.1, -0.1, 0.0), workspace_high_m=(0.1, 0.1, 0.2))
+
+
+@pytest.mark.fast
+def test_waypoint_candidates_reach_targets_spread_over_the_box():
+    config = PlanConfig(num_candidates=2048, horizon=30, candidates="waypoint", **BOX)
+    tip = jnp.array([0.0, 0.0, 0.1])
+    cands = sample_waypoints(jax.random.key(4), config, tip)
+    assert cands.shape == (2048, 30, 3)
+    assert float(jnp.max(jnp.abs(cands))) <= config.action_limit_m + 1e-7
+    # each candidate keeps its direction (a reach, not a walk) and arrives: the predicted path's end
+    # lies in the box, and over all candidates the ends fill it (uniform targets, corner to corner)
+    ends = np.asarray(tip)[None] + config.tip_gain * np.asarray(jnp.sum(cands, axis=1))
+    low, high = np.array(BOX["workspace_low_m"]), np.array(BOX["workspace_high_m"])
+    assert np.all(ends >= low - 1e-3) and np.all(ends <= high + 1e-3)
+    np.testing.assert_allclose(ends.min(0), low, atol=0.01)
+    np.testing.assert_allclose(ends.max(0), high, atol=0.01)
+    np.testing.assert_allclose(ends.mean(0), (low + high) / 2, atol=0.01)
+    first, last = np.asarray(cands[:, 0]), np.asarray(cands[:, 5])
+    assert np.all(np.sign(first) * np.sign(last) >= 0)  # no axis reverses before arriving
+
+
+@pytest.mark.fast
+def test_waypoint_plan_keeps_the_argmin_and_warm_start(small_params):
+    config = PlanConfig(num_candidates=16, horizon=4, candidates="waypoint", **BOX)
+    belief = _random_belief(jax.random.key(5), SMALL.state_dim)
+    tip = jnp.array([0.05, 0.0, 0.1])
+    warm = jnp.tile(jnp.array([[0.02, 0.0, -0.01]]), (4, 1))
+    action, info = plan(small_params, belief, jax.random.key(6), config, tip_position=tip, warm_start=warm)
+    costs = np.asarray(info.costs)
+    assert costs.shape == (16,) and costs[int(info.best_index)] == float(info.best_cost) == costs.min()
+    np.testing.assert_array_equal(action, info.candidates[int(info.best_index), 0])
+    np.testing.assert_allclose(info.candidates[0], warm, atol=1e-7)  # the shifted previous plan
+    with pytest.raises(ValueError, match="candidates='waypoint' needs tip_position"):
+        plan(small_params, belief, jax.random.key(6), config)
+
+
 @pytest.mark.parametrize(
     "field,value",
-    [("num_candidates", 0), ("horizon", 0), ("action_std_m", -0.1), ("action_limit_m", -1.0),
+    [("candidates", "grid"), ("waypoint_switch_prob", 1.5), ("num_candidates", 0), ("horizon", 0), ("action_std_m", -0.1), ("action_limit_m", -1.0),
      ("cem_elite_fraction", 0.0), ("rollout", "jacfwd"), ("small_solve", "cusolver"),
      ("implicit_jacobian", "sparse")],
 )

@@ -22,6 +22,9 @@ def test_summary_gives_the_gap_to_random_in_standard_errors_and_the_ratio_to_han
     text = sweep.summary_markdown(finals)
     assert "### height" in text and "| mpc | 1 | 0.0100 |" in text and "| hand | 1 | 0.0050 |" in text
     assert "seed 0: mpc below random by +2.8 SE, mpc / hand = 2.00" in text
+    assert "| 1.00 | 0 | 100 |" in text  # no non-finite episodes
+    nan_run = dict(_final("height", "mpc", 1, 0.012, 0.001), eval_nan_episodes=3)
+    assert "| 0.50 | 0, 3 | 100 |" in sweep.summary_markdown(finals + [nan_run])  # reported per seed
 
 
 def test_a_finished_combination_is_skipped(tmp_path):
