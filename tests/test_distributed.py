@@ -39,6 +39,8 @@ def two_processes():
     port = _free_port()
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     env.pop("XLA_FLAGS", None)  # one CPU device per process
+    # no persistent compilation cache (tests/conftest.py): with it filled, the two processes hung
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
     procs = [
         subprocess.Popen(
             [sys.executable, "-m", "activetouch.distributed", "--coordinator", f"127.0.0.1:{port}",
