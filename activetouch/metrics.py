@@ -5,7 +5,7 @@ Required keys (checked on every write):
   mae float|None      mean |final property estimate - truth| over the finite evaluation episodes
                       (physical units: kg, m); None when every episode was non-finite
   mae_std float|None  std of that absolute error over the episodes
-  wall_s float        wall time of the run so far (s), summed over resumed sessions
+  wall_s float        wall time of the run so far (s), summed over the processes that resumed it
   task, method str; seed int
 Other keys written by activetouch.loop: iteration, evaluation (0-based index), mae_curve
 (MAE at every step of the episode, f[T+1]), nll (mean -log N(truth | final mean, sigma),
