@@ -53,8 +53,9 @@ def random_controller(config, task) -> Controller:
     """One step of the planner's candidate distribution (the random-policy + estimator baseline).
     plan.candidates "walk": one random-walk step; carry f32[3], the walk's current raw value.
     "waypoint": random waypoint motion, a reach for a target uniform in the workspace box that is
-    redrawn at t = 0 and with probability plan.waypoint_switch_prob each step; carry f32[3], the target."""
-    from activetouch.mpc import executable_actions, reach_actions, sample_walks, uniform_in_box
+    redrawn at t = 0 and with probability plan.waypoint_switch_prob each step, with its own speed when
+    plan.waypoint_min_speed_m is set; carry f32[4], the target (m) and the reach's per-axis step limit (m)."""
+    from activetouch.mpc import executable_actions, reach_actions, sample_walks, uniform_in_box, waypoint_speeds
 
     one_step = config.plan.replace(horizon=1, num_candidates=1, cem_iterations=0)
 
@@ -62,15 +63,21 @@ def random_controller(config, task) -> Controller:
         step = sample_walks(key, one_step, 3, 1, walk)
         return executable_actions(step, one_step, obs_input.tip)[0, 0], step[0, 0]
 
-    def waypoint_act(params, belief, obs_input, target, key):
+    def waypoint_act(params, belief, obs_input, carry, key):
         k_target, k_switch = jax.random.split(key)
         switch = (obs_input.t == 0) | (jax.random.uniform(k_switch) < one_step.waypoint_switch_prob)
-        target = jnp.where(switch, uniform_in_box(k_target, one_step, ()), target)
-        reach = reach_actions(target[None], obs_input.tip, one_step)
-        return executable_actions(reach, one_step, obs_input.tip)[0, 0], target
+        if one_step.waypoint_min_speed_m is None:  # the key as before the option existed
+            new = jnp.append(uniform_in_box(k_target, one_step, ()), one_step.action_limit_m)
+        else:
+            k_target, k_speed = jax.random.split(k_target)
+            new = jnp.append(uniform_in_box(k_target, one_step, ()), waypoint_speeds(k_speed, one_step, ()))
+        carry = jnp.where(switch, new, carry)
+        reach = reach_actions(carry[None, :3], obs_input.tip, one_step, carry[None, 3])
+        return executable_actions(reach, one_step, obs_input.tip)[0, 0], carry
 
-    act = waypoint_act if one_step.candidates == "waypoint" else walk_act
-    return Controller(lambda batch: jnp.zeros((batch, 3), jnp.float32), act)
+    if one_step.candidates == "waypoint":
+        return Controller(lambda batch: jnp.zeros((batch, 4), jnp.float32), waypoint_act)
+    return Controller(lambda batch: jnp.zeros((batch, 3), jnp.float32), walk_act)
 
 
 def hand_controller(config, task) -> Controller:

@@ -14,7 +14,9 @@
 1b. With `candidates="waypoint"` (beyond the paper) candidate k instead reaches straight for a
    target g_k drawn uniformly in the workspace box: a_t = clip(g_k - p_t, +-action_limit_m) along
    the predicted tip path p_{t+1} = p_t + tip_gain a_t (`sample_waypoints`). The warm start and
-   the clips are those of the walk.
+   the clips are those of the walk. With `waypoint_min_speed_m` set, each candidate also draws its
+   own per-axis step limit s_k uniform in [waypoint_min_speed_m, action_limit_m] and reaches with
+   clip(g_k - p_t, +-s_k): slow reaches (a gentle, steady push) and fast ones.
 2. One simulated world per plan (common random numbers, default): a state x_0 ~ b_0 and process
    and observation noise shared by all K candidates, so candidates differ only by their actions.
 3. For every candidate, the fused belief rollout (`activetouch.belief_rollout`) gives
@@ -86,6 +88,11 @@ class PlanConfig:
     # motion then makes the informative contact in 44-46 % of episodes on height, mass and friction,
     # against 5-19 % for the random walk (experiments/random_reach.py).
     waypoint_switch_prob: float = 0.2
+    # None: every waypoint reach moves at the full action_limit_m per axis. A value: each reach (a
+    # candidate, or a target of the random controller) draws its own per-axis step limit uniform in
+    # [waypoint_min_speed_m, action_limit_m] (module doc 1b), so that the motions include gentle,
+    # steady pushes, which carry a cube's mass and friction (a 5 cm delta drives ~50 N into it).
+    waypoint_min_speed_m: float | None = None
     # Tip displacement per commanded metre per env step in free motion (measured on the robot's
     # servo: tests/test_envs_robot.py), used only to predict the tip path for the workspace clip.
     tip_gain: float = 0.22
@@ -114,6 +121,9 @@ class PlanConfig:
             raise ValueError(f"PlanConfig.candidates must be one of {CANDIDATE_KINDS}, got {self.candidates!r}")
         if not 0.0 <= self.waypoint_switch_prob <= 1.0:
             raise ValueError(f"PlanConfig.waypoint_switch_prob must be in [0, 1], got {self.waypoint_switch_prob!r}")
+        if self.waypoint_min_speed_m is not None and not 0.0 < self.waypoint_min_speed_m <= self.action_limit_m:
+            raise ValueError(f"PlanConfig.waypoint_min_speed_m must be in (0, action_limit_m = {self.action_limit_m}] "
+                             f"or None, got {self.waypoint_min_speed_m!r}")
         if not 0.0 < self.tip_gain <= 1.0:
             raise ValueError(f"PlanConfig.tip_gain must be in (0, 1], got {self.tip_gain!r}")
         for name in ("action_std_m", "action_limit_m", "cem_min_std_m"):
@@ -221,10 +231,11 @@ def sample_walks(key, config: PlanConfig, action_dim: int, num=None, walk_start=
     return jnp.swapaxes(walks, 0, 1)
 
 
-def reach_actions(targets, tip_position, config: PlanConfig):
+def reach_actions(targets, tip_position, config: PlanConfig, speeds=None):
     """Straight reaches f32[N, H, A] from tip_position f32[A] to targets f32[N, A] (m): each step
-    the per-axis-clipped delta to the target along the predicted tip path (module doc 1b)."""
-    lim = config.action_limit_m
+    the delta to the target clipped per axis to +-speeds f32[N] (m; default action_limit_m),
+    along the predicted tip path (module doc 1b)."""
+    lim = config.action_limit_m if speeds is None else speeds[:, None]
 
     def step(p, _):
         a = jnp.clip(targets - p, -lim, lim)
@@ -243,10 +254,23 @@ def uniform_in_box(key, config: PlanConfig, shape, dtype=jnp.float32):
     return jnp.broadcast_to(low, u.shape) + jnp.broadcast_to(high - low, u.shape) * u
 
 
+def waypoint_speeds(key, config: PlanConfig, shape, dtype=jnp.float32):
+    """Per-axis step limits f32[*shape] (m) of waypoint reaches: uniform in
+    [waypoint_min_speed_m, action_limit_m], or None when waypoint_min_speed_m is None (full speed)."""
+    if config.waypoint_min_speed_m is None:
+        return None
+    return jax.random.uniform(key, tuple(shape), dtype, config.waypoint_min_speed_m, config.action_limit_m)
+
+
 def sample_waypoints(key, config: PlanConfig, tip_position, num=None, dtype=jnp.float32):
-    """Waypoint candidates f32[num, H, A] (module doc 1b): reaches to targets uniform in the box."""
+    """Waypoint candidates f32[num, H, A] (module doc 1b): reaches to targets uniform in the box,
+    each at its own speed when waypoint_min_speed_m is set."""
     num = config.num_candidates if num is None else num
-    return reach_actions(uniform_in_box(key, config, (num,), dtype), tip_position, config)
+    if config.waypoint_min_speed_m is None:  # the key as before the option existed
+        return reach_actions(uniform_in_box(key, config, (num,), dtype), tip_position, config)
+    k_target, k_speed = jax.random.split(key)
+    targets = uniform_in_box(k_target, config, (num,), dtype)
+    return reach_actions(targets, tip_position, config, waypoint_speeds(k_speed, config, (num,), dtype))
 
 
 def sample_candidates(key, config: PlanConfig, action_dim: int, tip_position=None, num=None, dtype=jnp.float32,

@@ -50,14 +50,33 @@ def test_random_waypoint_motion_reaches_for_a_target_it_keeps_until_a_switch():
     for t in range(4):
         action, new = c.act(None, None, ObsInput(tip, jnp.int32(t), obs), target, jax.random.key(t))
         if t == 0:
-            assert np.all(np.asarray(new) >= low) and np.all(np.asarray(new) <= high)
+            assert np.all(np.asarray(new[:3]) >= low) and np.all(np.asarray(new[:3]) <= high)
+            np.testing.assert_allclose(new[3], config.plan.action_limit_m)  # full speed by default
         else:
             np.testing.assert_array_equal(new, target)
         lim = config.plan.action_limit_m
-        np.testing.assert_allclose(action, np.clip(np.asarray(new) - np.asarray(tip), -lim, lim), atol=1e-6)
+        np.testing.assert_allclose(action, np.clip(np.asarray(new[:3]) - np.asarray(tip), -lim, lim), atol=1e-6)
         target, tip = new, tip + config.plan.tip_gain * action
     always = dataclasses.replace(config, plan=config.plan.replace(waypoint_switch_prob=1.0))
     c1 = controllers.make_controller(always, task=None)
     _, a = c1.act(None, None, ObsInput(tip, jnp.int32(3), obs), target, jax.random.key(0))
     _, b = c1.act(None, None, ObsInput(tip, jnp.int32(3), obs), target, jax.random.key(1))
     assert not np.array_equal(np.asarray(a), np.asarray(b))  # a new target every step
+
+
+@pytest.mark.fast
+def test_random_waypoint_speeds_are_drawn_per_target_within_the_limits():
+    """plan.waypoint_min_speed_m: each new target comes with its own per-axis step limit, uniform
+    in [min, action_limit], and the action toward the target respects it."""
+    plan = TINY.plan.replace(candidates="waypoint", waypoint_switch_prob=1.0, waypoint_min_speed_m=0.01)
+    config = dataclasses.replace(TINY, method="random", plan=plan).resolved()
+    c = controllers.make_controller(config, task=None)
+    low, high = np.array(config.plan.workspace_low_m), np.array(config.plan.workspace_high_m)
+    tip, obs = jnp.asarray((low + high) / 2, jnp.float32), jnp.zeros(13, jnp.float32)
+    act = jax.jit(lambda key: c.act(None, None, ObsInput(tip, jnp.int32(1), obs), c.init(1)[0], key))
+    actions, carries = jax.vmap(act)(jax.random.split(jax.random.key(0), 400))
+    speeds = np.asarray(carries[:, 3])
+    assert speeds.min() >= 0.01 and speeds.max() <= config.plan.action_limit_m
+    assert speeds.std() > 0.005  # spread over the interval, not one value
+    expected = np.clip(np.asarray(carries[:, :3]) - np.asarray(tip), -speeds[:, None], speeds[:, None])
+    np.testing.assert_allclose(actions, expected, atol=1e-6)

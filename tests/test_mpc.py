@@ -202,6 +202,18 @@ def test_waypoint_candidates_reach_targets_spread_over_the_box():
 
 
 @pytest.mark.fast
+def test_waypoint_speeds_give_each_candidate_its_own_step_limit():
+    config = PlanConfig(num_candidates=512, horizon=8, candidates="waypoint", waypoint_min_speed_m=0.005, **BOX)
+    tip = jnp.array([0.0, 0.0, 0.1])
+    peak = np.asarray(jnp.max(jnp.abs(sample_waypoints(jax.random.key(4), config, tip)), axis=(1, 2)))
+    # the first step toward a target several cm away runs at the candidate's own limit on some axis
+    assert peak.max() <= config.action_limit_m + 1e-7 and peak.min() < 0.01
+    assert np.mean(peak < 0.5 * config.action_limit_m) > 0.3  # slow reaches are common, not rare
+    full = sample_waypoints(jax.random.key(4), config.replace(waypoint_min_speed_m=None), tip)
+    assert np.mean(np.asarray(jnp.max(jnp.abs(full), axis=(1, 2))) < 0.5 * config.action_limit_m) < 0.05
+
+
+@pytest.mark.fast
 def test_waypoint_plan_keeps_the_argmin_and_warm_start(small_params):
     config = PlanConfig(num_candidates=16, horizon=4, candidates="waypoint", **BOX)
     belief = _random_belief(jax.random.key(5), SMALL.state_dim)
@@ -218,7 +230,7 @@ def test_waypoint_plan_keeps_the_argmin_and_warm_start(small_params):
 
 @pytest.mark.parametrize(
     "field,value",
-    [("candidates", "grid"), ("waypoint_switch_prob", 1.5), ("num_candidates", 0), ("horizon", 0), ("action_std_m", -0.1), ("action_limit_m", -1.0),
+    [("candidates", "grid"), ("waypoint_switch_prob", 1.5), ("waypoint_min_speed_m", 0.0), ("waypoint_min_speed_m", 0.06), ("num_candidates", 0), ("horizon", 0), ("action_std_m", -0.1), ("action_limit_m", -1.0),
      ("cem_elite_fraction", 0.0), ("rollout", "jacfwd"), ("small_solve", "cusolver"),
      ("implicit_jacobian", "sparse")],
 )

@@ -1,0 +1,105 @@
+"""How much of the property a simple regressor reads from episodes of a given kind of motion.
+
+For each task and kind of motion (the hand-engineered policy, the paper's random walk, random
+waypoint motion at full or random speed, ...), collects episodes on the C backend (no training),
+summarises each episode by its wrist force-torque readings (quantiles of |f| per channel, and the
+tip position where the force peaks), and fits a linear least-squares regressor (with squares)
+from those summaries to the property, 5-fold cross-validated. The printed MAE / range (0.25 =
+always answering the middle of the range) is a lower bound on what the motion's data can teach
+the estimator: if a linear read-out of the forces already finds the property, the information is
+there; if it cannot, neither did the learned filter in our runs.
+
+    python experiments/property_information.py --tasks mass friction --episodes 400
+    python experiments/property_information.py --tasks mass --motions hand --config env.push_delta_m=0.05
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import jax
+import numpy as np
+
+from activetouch.collect import OBS_SCALE, Collector, rest_observation
+from activetouch.loop_config import apply_overrides
+from activetouch.models import init_params
+from activetouch.presets import CPU_TASKS, cpu_config
+
+MOTIONS = {
+    "hand": ("hand", {}),
+    "walk": ("random", dict(candidates="walk")),
+    "waypoint": ("random", {}),
+    "waypoint slow": ("random", dict(waypoint_min_speed_m=0.005)),
+    "waypoint p 0.05": ("random", dict(waypoint_switch_prob=0.05)),
+}
+
+
+def collect(task: str, motion: str, episodes: int, seed: int, overrides: list[str] = ()):
+    """`episodes` episodes of `motion` (MOTIONS) under the task's CPU config with `overrides`
+    (`key=value`, e.g. env.push_delta_m=0.05): activetouch.collect.Episodes."""
+    method, plan_changes = MOTIONS[motion]
+    config = apply_overrides(cpu_config(task, method, seed), list(overrides))
+    config = dataclasses.replace(config, plan=config.plan.replace(**plan_changes)).resolved()
+    collector = Collector(config, episodes, rest_observation(config))
+    try:
+        return collector(init_params(jax.random.key(seed), config.model), jax.random.key(seed + 1))
+    finally:
+        collector.close()
+
+
+def summaries(episodes) -> np.ndarray:
+    """f64[B, F]: per force-torque channel, the 50/90/100 % quantiles of |reading - rest| over the
+    episode, the tip position (m) at the step of the largest force, and the squares of all of them."""
+    scale = np.asarray(OBS_SCALE[7:], np.float64)
+    ft = np.abs(np.sinh(episodes.obs[..., 7:].astype(np.float64)) * scale)  # [B, T, 6] in N, N m
+    quantiles = np.quantile(ft, [0.5, 0.9, 1.0], axis=1).transpose(1, 0, 2).reshape(len(ft), -1)
+    peak = np.linalg.norm(ft[..., :3], axis=-1).argmax(1)
+    tip = episodes.tip[np.arange(len(ft)), peak + 1].astype(np.float64)
+    x = np.concatenate([quantiles, tip], 1)
+    return np.concatenate([x, x ** 2], 1)
+
+
+def cross_validated_mae(x: np.ndarray, y: np.ndarray, low: float, high: float, folds: int = 5) -> float:
+    """Mean |prediction - y| of a linear least-squares fit, each fold predicted by the others,
+    predictions clipped to [low, high]."""
+    x = (x - x.mean(0)) / (x.std(0) + 1e-12)
+    errors = []
+    for k in range(folds):
+        test = np.arange(len(y)) % folds == k
+        a = np.c_[x[~test], np.ones((~test).sum())]
+        w = np.linalg.lstsq(a, y[~test], rcond=1e-6)[0]
+        errors.append(np.abs(np.clip(np.c_[x[test], np.ones(test.sum())] @ w, low, high) - y[test]))
+    return float(np.concatenate(errors).mean())
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--tasks", nargs="+", default=list(CPU_TASKS), choices=CPU_TASKS)
+    p.add_argument("--motions", nargs="+", default=list(MOTIONS), choices=list(MOTIONS))
+    p.add_argument("--episodes", type=int, default=400)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field of every config, e.g. env.push_delta_m=0.05 (repeatable)")
+    args = p.parse_args(argv)
+    for task in args.tasks:  # bad overrides fail here, before anything is collected
+        apply_overrides(cpu_config(task, "hand", args.seed), args.config)
+    print("| task | motion | informative contact | MAE / range, all episodes | MAE / range, informative ones |")
+    print("|---|---|---|---|---|")
+    for task in args.tasks:
+        for motion in args.motions:
+            ep = collect(task, motion, args.episodes, args.seed, args.config)
+            ok = ep.finite
+            x, y = summaries(ep)[ok], ep.prop[ok].astype(np.float64)
+            low, high = apply_overrides(cpu_config(task, "hand", 0), args.config).task_config().property_range
+            width = high - low
+            hit = None if ep.informative is None else ep.informative[ok]
+            rate = "-" if hit is None else f"{hit.mean():.2f}"
+            inside = "-" if hit is None or hit.sum() < 20 else \
+                f"{cross_validated_mae(x[hit], y[hit], low, high) / width:.3f} ({hit.sum()})"
+            print(f"| {task} | {motion} | {rate} | {cross_validated_mae(x, y, low, high) / width:.3f} | {inside} |",
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()
