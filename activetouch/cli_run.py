@@ -28,7 +28,8 @@ def add_train_parser(sub) -> None:
                    f"mjx: one compiled scan per epoch); default {d.backend}")
     p.add_argument("--config", action="append", default=[], metavar="KEY=VALUE",
                    help="override a LoopConfig field, e.g. batch=64 model.latent_dim=32 plan.horizon=5 "
-                        "train.seq_len=8 (repeatable; for td3: TD3Config fields)")
+                        "train.seq_len=8, or a field of the task's config, e.g. env.cube_table_friction=0.6 "
+                        "(repeatable; for td3: TD3Config fields)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its newest checkpoint "
                    "(its config is kept; --steps may extend it)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

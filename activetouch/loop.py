@@ -10,7 +10,7 @@ One iteration:
    `collect_c`: jitted planner and filter between C-MuJoCo physics steps);
 2. append the finite episodes (obs, actions, the beliefs estimated while acting, truth) to the
    replay buffer, count and drop the others (NaN rule);
-3. `train_steps` truncated-BPTT Adam steps from stored beliefs (one compiled lax.scan);
+3. `train.steps_per_epoch` truncated-BPTT Adam steps from stored beliefs (one compiled lax.scan);
 4. every `refresh_every` iterations replay the filter over the buffer (activetouch.data);
 5. every `eval_every` env steps: `eval_episodes` fresh episodes, MAE of the final estimate,
    the MAE curve over the episode and the NLL of the truth (one metrics.jsonl row);
@@ -209,7 +209,7 @@ class Run:
                 "collect_method": collected_by,
                 "train_loss": None, "train_skipped": int(self.state.skipped)}
         if filled > 0:
-            self.state, m = train_epoch(self.state, self.buffer, k_train, cfg.train_steps, jnp.int32(filled))
+            self.state, m = train_epoch(self.state, self.buffer, k_train, cfg.train.steps_per_epoch, jnp.int32(filled))
             info["train_loss"] = mean_over_applied_steps(m)["loss"]
             info["train_skipped"] = int(self.state.skipped)
         t2 = time.perf_counter()

@@ -41,7 +41,6 @@ class LoopConfig:
     eval_every: int = 10_000  # env steps between evaluations
     eval_episodes: int = 10
     eval_at_start: bool = True  # also evaluate the untrained system at env step 0
-    train_steps: int = 200  # Adam steps per iteration
     refresh_every: int = 1  # iterations between belief refreshes
     buffer_episodes: int = 1024  # replay capacity (FIFO); covariances dominate its memory
     nthread: int = 2  # C backend threads
@@ -60,6 +59,10 @@ class LoopConfig:
     # products: on a GPU "default" means TF32 (10-bit mantissa), with which the paper-size EKF's
     # training produced non-finite losses (38 of its first 200 steps on an H100); CPUs are float32 either way.
     matmul_precision: str = "highest"
+    # Fields of the task's config (envs_mjx.tasks.<task>, e.g. MassConfig.cube_table_friction) as
+    # (name, value) pairs sorted by name, set with `--config env.<field>=value`; the env, the hand
+    # policy, the property range and the safety box all read them through `task_config()`.
+    env: tuple[tuple[str, object], ...] = ()
     model: ModelConfig = ModelConfig()
     train: TrainConfig = TrainConfig()
     plan: PlanConfig = PlanConfig()
@@ -69,6 +72,7 @@ class LoopConfig:
 
         if self.task not in task_names():
             raise ValueError(f"LoopConfig.task: unknown task {self.task!r}; valid: {', '.join(task_names())}")
+        self.task_config()  # unknown or invalid env fields fail here, before anything compiles
         if not (isinstance(self.explore_steps, int) and self.explore_steps >= 0):
             raise ValueError(f"LoopConfig.explore_steps must be an int >= 0, got {self.explore_steps!r}")
         if not (isinstance(self.explore_episodes, int) and 0 <= self.explore_episodes < self.batch):
@@ -78,7 +82,7 @@ class LoopConfig:
             raise ValueError(f"LoopConfig.method: unknown method {self.method!r}; valid: {', '.join(methods())}")
         if self.backend not in BACKENDS:
             raise ValueError(f"LoopConfig.backend: unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}")
-        for name in ("steps", "seed", "eval_every", "eval_episodes", "batch", "train_steps", "refresh_every",
+        for name in ("steps", "seed", "eval_every", "eval_episodes", "batch", "refresh_every",
                      "buffer_episodes", "nthread", "checkpoint_keep"):
             value = getattr(self, name)
             low = 0 if name in ("steps", "seed") else 1
@@ -106,17 +110,36 @@ class LoopConfig:
         return math.ceil(self.steps / self.steps_per_iteration)
 
     def env_overrides(self) -> dict:
-        return {} if self.episode_steps is None else {"episode_steps": self.episode_steps}
+        """The task-config fields this run changes: `env`, and episode_steps when set."""
+        return dict(self.env) | ({} if self.episode_steps is None else {"episode_steps": self.episode_steps})
+
+    def task_config(self):
+        """The task's default config with env_overrides() applied and validated (one-line ValueError)."""
+        from envs_mjx.tasks.base import get_task_class
+
+        default = get_task_class(self.task).default_config()
+        names = {f.name for f in dataclasses.fields(default)}
+        for name, _ in self.env:
+            if name == "episode_steps":
+                raise ValueError("set the episode length with episode_steps=..., not env.episode_steps")
+            if name not in names:
+                raise ValueError(f"LoopConfig.env: the {self.task} task's config has no field {name!r} "
+                                 f"(it has: {', '.join(sorted(names - {'episode_steps'}))})")
+        config = dataclasses.replace(default, **self.env_overrides())
+        try:
+            config.validate()
+        except TypeError as e:  # e.g. a tuple of the wrong length
+            raise ValueError(f"LoopConfig.env: {e}") from e
+        return config
 
     def resolved(self) -> "LoopConfig":
         """model.property_low/high set to the task's range (from ModelConfig's defaults 0 and 1; any
         other value must already be that range, else a one-line ValueError); the plan's workspace
         box, if unset, to the box the robot's targets are clipped into (the task's safety box)."""
         from envs_mjx.robot import RobotConfig
-        from envs_mjx.tasks.base import get_task_class
         from envs_mjx.world import workspace_box
 
-        task_config = dataclasses.replace(get_task_class(self.task).default_config(), **self.env_overrides())
+        task_config = self.task_config()
         lo, hi = float(task_config.property_range[0]), float(task_config.property_range[1])
         given = (self.model.property_low, self.model.property_high)
         default = (ModelConfig.property_low, ModelConfig.property_high)
@@ -144,8 +167,19 @@ def config_to_dict(config) -> dict:
     return dataclasses.asdict(config)
 
 
+# Fields that moved: old name -> new dotted path (checkpoints written before are migrated).
+RENAMED = {"train_steps": "train.steps_per_epoch"}
+
+
 def config_from_dict(cls, d: dict):
-    """Rebuilds a (nested) frozen dataclass from config_to_dict output (lists -> tuples)."""
+    """Rebuilds a (nested) frozen dataclass from config_to_dict output (lists -> tuples); a
+    LoopConfig's RENAMED fields are moved to their new place."""
+    if cls is LoopConfig and any(old in d for old in RENAMED):
+        d = dict(d, train=dict(d.get("train", {})))
+        for old, new in RENAMED.items():
+            if old in d:
+                group, field_name = new.split(".")
+                d[group][field_name] = d.pop(old)
     kwargs = {}
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for name, value in d.items():
@@ -154,6 +188,8 @@ def config_from_dict(cls, d: dict):
         default = fields[name].default
         if dataclasses.is_dataclass(default):
             kwargs[name] = config_from_dict(type(default), value)
+        elif cls is LoopConfig and name == "env":  # [[name, value], ...] from JSON
+            kwargs[name] = tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in value)
         else:
             kwargs[name] = tuple(value) if isinstance(value, list) else value
     return cls(**kwargs)
@@ -199,12 +235,21 @@ def _parse_value(path: str, text: str, current):
 def apply_overrides(config, overrides: list[str]):
     """`["batch=8", "model.latent_dim=16", "plan.horizon=3", "train.loss.alpha=0.1"]` applied to a
     nested frozen dataclass, all at once (so the order of related fields does not matter).
+    `env.<field>=value` (a LoopConfig) sets a field of the task's config (after `task=`, if given).
     Raises a one-line ValueError naming the bad field or text."""
     changes: dict = {}
+    env_items = []
     for item in overrides:
         if "=" not in item or not item.split("=", 1)[0].strip():
             raise ValueError(f"malformed --config override {item!r} (expected key=value, e.g. model.latent_dim=16)")
         key, text = (s.strip() for s in item.split("=", 1))
+        if isinstance(config, LoopConfig) and key.split(".")[0] == "env":
+            if key.count(".") != 1:
+                raise ValueError(f"config field {key!r}: set one field of the task's config, e.g. env.property_range=1,2")
+            env_items.append((key, text))
+            continue
+        if isinstance(config, LoopConfig) and key in RENAMED:
+            raise ValueError(f"config field {key!r} is now {RENAMED[key]!r}")
         obj, node, parts = config, changes, key.split(".")
         for depth, name in enumerate(parts):
             names = {f.name for f in dataclasses.fields(obj)}
@@ -219,7 +264,21 @@ def apply_overrides(config, overrides: list[str]):
                 raise ValueError(f"config field {key!r} is a group; set one of its fields, e.g. {key}.<field>=...")
             else:
                 node[name] = _parse_value(key, text, current)
-    return _replace_nested(config, changes)
+    config = _replace_nested(config, changes)
+    return _with_env(config, env_items) if env_items else config
+
+
+def _with_env(config: "LoopConfig", items: list[tuple[str, str]]) -> "LoopConfig":
+    """config with `env.<field>` overrides [(key, text)] parsed against the task config's fields."""
+    from envs_mjx.tasks.base import get_task_class
+
+    default = get_task_class(config.task).default_config()
+    env = dict(config.env)
+    for key, text in items:
+        name = key.split(".", 1)[1]
+        # an unknown name keeps its text: LoopConfig.task_config() then names the valid fields
+        env[name] = _parse_value(key, text, getattr(default, name)) if hasattr(default, name) else text
+    return dataclasses.replace(config, env=tuple(sorted(env.items())))
 
 
 def _replace_nested(obj, changes: dict):

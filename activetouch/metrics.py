@@ -62,33 +62,46 @@ def contact_rate(episodes, rows=None) -> float | None:
     return float(np.mean(hits)) if hits.size else None
 
 
-def evaluate_episodes(params, episodes) -> tuple[dict, dict, tuple]:
-    """Metrics of evaluation episodes (NaN episodes counted, never averaged).
+def summarise(estimate, sigma, truth, finite=None, informative=None) -> tuple[dict, dict]:
+    """The evaluation metrics of every method (the loop's controllers and TD3), NaN episodes
+    counted, never averaged.
 
-    mae: mean |final estimate - truth| (physical units); mae_std: its std over episodes;
-    mae_curve: f[T+1] MAE at every step; nll: mean -log N(truth | final mean, final sigma)
-    (physical units); final_sigma: mean final sigma (physical units); contact_rate: fraction of
-    the episodes with the task's informative contact (None where the task defines none);
-    per-episode final estimate, sigma and truth. episodes: activetouch.collect.Episodes."""
-    import jax.numpy as jnp
-
-    from activetouch import filter as F
-
-    mean, std = F.property_mean_std(params, F.Belief(jnp.asarray(episodes.mean), jnp.asarray(episodes.cov)))
-    mean, std = np.asarray(mean, np.float64), np.asarray(std, np.float64)
-    ok = episodes.finite & np.isfinite(mean).all(1) & np.isfinite(std).all(1) & (std > 0).all(1)
-    truth = episodes.prop.astype(np.float64)
+    estimate, sigma f[N, T+1]: the property's mean and std (physical units) after each step's
+    observation, t = 0..T; the last column is the estimate after the episode's final observation.
+    truth f[N]; finite bool[N] (default all): the episode's own finiteness (env, filter), to which
+    finite, positive estimates and sigmas are added; informative bool[N] or None (Task.informative_contact).
+    Row: mae, mae_std (|last estimate - truth|), mae_curve f[T+1], nll (-log N(truth | last
+    estimate, last sigma)), final_sigma, contact_rate (over the finite episodes; None without
+    `informative`), eval_nan_episodes. Per episode: estimate, sigma (the last), truth, finite."""
+    mean, std = np.asarray(estimate, np.float64), np.asarray(sigma, np.float64)
+    truth = np.asarray(truth, np.float64)
+    ok = np.ones(truth.shape, bool) if finite is None else np.asarray(finite, bool)
+    ok = ok & np.isfinite(truth) & np.isfinite(mean).all(1) & np.isfinite(std).all(1) & (std > 0).all(1)
     err = np.abs(mean - truth[:, None])
-    nll = 0.5 * ((mean[:, -1] - truth) / std[:, -1]) ** 2 + np.log(std[:, -1]) + 0.5 * math.log(2 * math.pi)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nll = 0.5 * ((mean[:, -1] - truth) / std[:, -1]) ** 2 + np.log(std[:, -1]) + 0.5 * math.log(2 * math.pi)
     g = ok.nonzero()[0]
+    hits = None if informative is None else np.asarray(informative)[g]
     row = {
         "mae": float(err[g, -1].mean()) if g.size else None,
         "mae_std": float(err[g, -1].std()) if g.size else None,
         "mae_curve": err[g].mean(0).round(6).tolist() if g.size else None,
         "nll": float(nll[g].mean()) if g.size else None,
         "final_sigma": float(std[g, -1].mean()) if g.size else None,
-        "contact_rate": contact_rate(episodes, g),
+        "contact_rate": float(np.mean(hits)) if hits is not None and hits.size else None,
         "eval_nan_episodes": int((~ok).sum()),
     }
-    per_episode = {"estimate": mean[:, -1], "sigma": std[:, -1], "truth": truth, "finite": ok}
+    return row, {"estimate": mean[:, -1], "sigma": std[:, -1], "truth": truth, "finite": ok}
+
+
+def evaluate_episodes(params, episodes) -> tuple[dict, dict, tuple]:
+    """`summarise` of the loop's evaluation episodes (activetouch.collect.Episodes) under the
+    filter's beliefs; also returns the property's (mean, std) f[N, T+1] (physical units)."""
+    import jax.numpy as jnp
+
+    from activetouch import filter as F
+
+    mean, std = F.property_mean_std(params, F.Belief(jnp.asarray(episodes.mean), jnp.asarray(episodes.cov)))
+    mean, std = np.asarray(mean, np.float64), np.asarray(std, np.float64)
+    row, per_episode = summarise(mean, std, episodes.prop, episodes.finite, episodes.informative)
     return row, per_episode, (mean, std)

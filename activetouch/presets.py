@@ -38,9 +38,6 @@ def cpu_config(task: str = "height", method: str = "mpc", seed: int = 0, steps: 
         batch=16,
         eval_every=steps_ // 10,
         eval_episodes=10,
-        # 400 gradient steps per iteration (the paper gives no number): at 16k env steps they took
-        # the planner from 0.0367 to 0.0317 m on height seed 0 (README "Learning on the CPU").
-        train_steps=400,
         buffer_episodes=320,
         # The plan reuses its previous best walk (shifted) as one candidate (beyond the paper), so
         # that plans stay consistent long enough to reach the object.
@@ -54,7 +51,9 @@ def cpu_config(task: str = "height", method: str = "mpc", seed: int = 0, steps: 
         # the height task they took the hand policy's estimator from 0.0069 to 0.0025 m (seed 0,
         # 100 final episodes; README "Learning on the CPU").
         model=ModelConfig(latent_dim=16, hidden_dim=32, n_layers=2, zero_property_input=True, obs_std_floor=0.05),
-        train=TrainConfig(batch_size=32, seq_len=10, refresh_chunk=320, 
+        # 400 gradient steps per iteration (the paper gives no number): at 16k env steps they took
+        # the planner from 0.0367 to 0.0317 m on height seed 0 (README "Learning on the CPU").
+        train=TrainConfig(batch_size=32, seq_len=10, refresh_chunk=320, steps_per_epoch=400,
                           # alpha 0.01 (the paper gives no value): the observation term weighs less
                           # against the property NLL; every variant that beat the default used it
                           # (README "Learning on the CPU", the variants table).
@@ -75,7 +74,7 @@ def demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:
     random-walk candidates, so that it runs in minutes. (At this budget waypoint candidates lose
     to random waypoints: README "The demo".)"""
     config = cpu_config("height", method, seed, steps=DEMO_STEPS)
-    return dataclasses.replace(config, train_steps=100, explore_steps=0, explore_episodes=0,
-                               train=dataclasses.replace(config.train, loss=LossConfig()),
+    return dataclasses.replace(config, explore_steps=0, explore_episodes=0,
+                               train=dataclasses.replace(config.train, steps_per_epoch=100, loss=LossConfig()),
                                plan=config.plan.replace(candidates="walk"))
 

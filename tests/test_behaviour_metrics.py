@@ -29,3 +29,25 @@ def test_hand_policy_makes_the_informative_contact_and_stillness_does_not(task):
     assert hand.dtype == bool and hand.shape == (4,)
     assert hand.all(), hand
     assert not still.any(), still
+
+
+@pytest.mark.fast
+def test_summarise_judges_the_last_estimate_and_counts_nan_episodes_apart():
+    """metrics.summarise (every method's evaluation): the last column is the estimate judged; an
+    episode with any non-finite estimate or sigma, or flagged non-finite, is counted, not averaged;
+    the contact rate is over the finite episodes; TD3's evaluation_row is the same summary."""
+    from activetouch.baselines.td3 import evaluation_row
+    from activetouch.metrics import summarise
+
+    est = np.array([[0.5, 0.3, 0.2], [0.5, 0.6, 0.7], [0.5, np.nan, 0.4], [0.5, 0.5, 0.5]])  # [N=4, T+1=3]
+    sig = np.full_like(est, 0.1)
+    truth = np.array([0.25, 0.6, 0.4, 0.1])
+    row, per = summarise(est, sig, truth, finite=np.array([True, True, True, False]),
+                         informative=np.array([True, False, True, True]))
+    assert row["eval_nan_episodes"] == 2 and per["finite"].tolist() == [True, True, False, False]
+    assert row["mae"] == pytest.approx(0.075) and row["mae_std"] == pytest.approx(0.025)
+    np.testing.assert_allclose(row["mae_curve"], [0.175, 0.025, 0.075])
+    assert row["contact_rate"] == 0.5 and row["final_sigma"] == pytest.approx(0.1)
+    td3 = evaluation_row(dict(prop=truth[:3], mu=est[:3].T, sigma=sig[:3].T))
+    assert td3["mae"] == pytest.approx(0.075) and td3["episodes"] == 3 and len(td3["mae_curve"]) == 3
+    assert summarise(est[2:3], sig[2:3], truth[2:3])[0]["mae"] is None  # none finite: None, not NaN

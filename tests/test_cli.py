@@ -12,7 +12,7 @@ from activetouch import cli
 
 TINY_ARGS = ["--task", "height", "--method", "random", "--seed", "3", "--config", "batch=3",
              "--config", "episode_steps=10", "--config", "eval_every=30", "--config", "eval_episodes=3",
-             "--config", "train_steps=4", "--config", "buffer_episodes=12", "--config", "nthread=1",
+             "--config", "train.steps_per_epoch=4", "--config", "buffer_episodes=12", "--config", "nthread=1",
              "--config", "model.latent_dim=8", "--config", "model.hidden_dim=16", "--config", "model.n_layers=2",
              "--config", "train.batch_size=4", "--config", "train.seq_len=4", "--config", "train.refresh_chunk=12",
              "--config", "plan.num_candidates=8", "--config", "plan.horizon=3", "--no-progress"]
@@ -102,10 +102,11 @@ def test_train_dry_run_prints_the_resolved_config_without_compiling(tmp_path):
     code = ("import json, sys, io, contextlib; from activetouch import cli\n"
             "buf = io.StringIO()\n"
             "with contextlib.redirect_stdout(buf):\n"
-            "    try:\n        cli.main(['train', '--dry-run', '--task', 'mass', '--config', 'plan.horizon=8'])\n"
+            "    try:\n        cli.main(['train', '--dry-run', '--task', 'mass', '--config', 'plan.horizon=8',\n"
+            "                  '--config', 'env.property_range=1,3'])\n"
             "    except SystemExit as e:\n        code = e.code\n"
             "c = json.loads(buf.getvalue())\n"
             "print(code, c['task'], c['plan']['horizon'], c['model']['property_low'], c['model']['property_high'],\n"
             "      'distrax' in sys.modules, 'mujoco.mjx' in sys.modules)\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
-    assert out.stdout.split() == ["0", "mass", "8", "1.0", "2.0", "False", "False"], out.stderr
+    assert out.stdout.split() == ["0", "mass", "8", "1.0", "3.0", "False", "False"], out.stderr

@@ -23,9 +23,9 @@ from activetouch.mpc import PlanConfig
 # jitted pieces compile once per process.
 TINY = LoopConfig(
     task="height", method="mpc", backend="c", steps=60, seed=3, batch=3, episode_steps=10, eval_every=30,
-    eval_episodes=3, train_steps=4, buffer_episodes=12, nthread=1,
+    eval_episodes=3, buffer_episodes=12, nthread=1,
     model=ModelConfig(latent_dim=8, hidden_dim=16, n_layers=2),
-    train=TrainConfig(batch_size=4, seq_len=4, refresh_chunk=12),
+    train=TrainConfig(batch_size=4, seq_len=4, refresh_chunk=12, steps_per_epoch=4),
     plan=PlanConfig(num_candidates=8, horizon=3),
 )
 
@@ -173,6 +173,27 @@ def test_overrides_parse_types_and_name_the_bad_field():
         with pytest.raises(ValueError, match=field):
             apply_overrides(TINY, [bad])
     assert config_from_dict(LoopConfig, config_to_dict(c)) == c
+    # a field that moved: refused by its old name, migrated in a checkpoint's config
+    with pytest.raises(ValueError, match="now 'train.steps_per_epoch'"):
+        apply_overrides(TINY, ["train_steps=4"])
+    old = config_to_dict(c) | {"train_steps": 7}
+    assert config_from_dict(LoopConfig, old) == dataclasses.replace(c, train=dataclasses.replace(c.train, steps_per_epoch=7))
+
+
+@pytest.mark.fast
+def test_env_overrides_set_the_task_config_and_name_the_bad_field():
+    """`env.<field>=value` reaches the task's config (after `task=`), its property range the model's,
+    and survives the JSON round trip of a checkpoint's config."""
+    c = apply_overrides(TINY, ["env.cube_table_friction=0.6", "task=mass", "env.property_range=1.0,3.0"])
+    assert c.env == (("cube_table_friction", 0.6), ("property_range", (1.0, 3.0)))
+    assert c.task_config().cube_table_friction == 0.6 and c.env_overrides()["property_range"] == (1.0, 3.0)
+    assert (c.resolved().model.property_low, c.resolved().model.property_high) == (1.0, 3.0)
+    assert config_from_dict(LoopConfig, json.loads(json.dumps(config_to_dict(c)))) == c
+    for bad, words in [("env.nope=1", "no field 'nope'"), ("env.cube_table_friction=x", "expects a number"),
+                       ("env.cube_table_friction=-1", "cube_table_friction"), ("env.episode_steps=9", "episode_steps="),
+                       ("env=1", "one field"), ("env.a.b=1", "one field")]:
+        with pytest.raises(ValueError, match=words):
+            apply_overrides(dataclasses.replace(TINY, task="mass"), [bad])
 
 
 def test_mjx_epoch_is_one_compiled_scan(tiny):

@@ -118,7 +118,7 @@ def test_run_td3_writes_metrics_rows(tmp_path):
     for r in rows:
         assert r["method"] == "td3" and r["task"] == "toy" and r["seed"] == 3
         assert r["episodes"] == 10 and r["eval_nan_episodes"] == 0 and np.isfinite(r["mae"]) and r["mae_std"] >= 0
-        assert r["wall_s"] >= 0 and len(r["mae_curve"]) == 10
+        assert r["wall_s"] >= 0 and len(r["mae_curve"]) == 11
     assert rows[-1]["updates"] > 0 and np.isfinite(rows[-1]["critic_loss"])
 
 
@@ -178,7 +178,7 @@ def test_run_td3_on_the_height_task_mjx_cpu(tmp_path):
     lines = [json.loads(l) for l in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert len(lines) == 3 and all(l["method"] == "td3" and l["task"] == "height" for l in lines)
     for r in rows:
-        assert r["eval_nan_episodes"] == 0 and 0 <= r["mae"] < 0.14 and len(r["mae_curve"]) == 50
+        assert r["eval_nan_episodes"] == 0 and 0 <= r["mae"] < 0.14 and len(r["mae_curve"]) == 51
     assert rows[-1]["updates"] > 0 and rows[-1]["nonfinite_obs"] == 0 and np.isfinite(rows[-1]["critic_loss"])
 
 

@@ -52,7 +52,7 @@ from activetouch.baselines.augmented_env import ACTION_DIM, REWARDS, AugmentedEn
 from activetouch.baselines.networks import actor_apply, actor_init, twin_critic_apply, twin_critic_init
 from activetouch.baselines.replay import RingBuffer, ring_add_batch, ring_init, ring_sample
 from activetouch.baselines.running_stats import RunningStats, stats_init, stats_update
-from activetouch.metrics import validate_row
+from activetouch.metrics import summarise, validate_row
 
 TOY_TASK = "toy"  # run_td3's name for the synthetic task of toy_task.py
 
@@ -298,8 +298,9 @@ class TD3:
     def _evaluate(self, s: TD3State, key: jax.Array) -> dict:
         """`eval_episodes` fresh episodes with the deterministic policy (no noise).
 
-        Returns prop f32[E] (physical), mu f32[T, E], sigma f32[T, E] (physical units) of the
-        prediction made at each decision step t = 0..T-1."""
+        Returns prop f32[E] (physical), mu f32[T+1, E], sigma f32[T+1, E] (physical units): the
+        prediction made after each observation t = 0..T, the last after the episode's final one
+        (the loop's filter is judged at the same point)."""
         c = self.config
         envs = jax.vmap(self.aug.reset)(jax.random.split(key, c.eval_episodes))
 
@@ -310,29 +311,18 @@ class TD3:
             return envs, self.aug.to_physical(mu_n, sigma_n)
 
         final, (mu, sigma) = jax.lax.scan(body, envs, None, length=self.aug.spec.episode_steps)
-        return dict(prop=final.env.prop, mu=mu, sigma=sigma)
+        mu_last, sigma_last = self.aug.to_physical(*self.aug.prediction(self.policy(s, final)))
+        return dict(prop=final.env.prop, mu=jnp.concatenate([mu, mu_last[None]]),
+                    sigma=jnp.concatenate([sigma, sigma_last[None]]))
 
 
 def evaluation_row(episode: dict) -> dict:
-    """Protocol metrics of one evaluation (host numpy), in activetouch.metrics' schema: MAE of mu at
-    the last decision step over the episodes whose predictions are all finite; episodes with any
-    NaN/inf are counted in eval_nan_episodes, never averaged (mae etc. are None if none is finite).
-
-    mae_curve: MAE of the prediction at each decision step t = 0..T-1 (f[T]); nll: mean
-    -log N(truth | mu, sigma) at the last decision step; sigma_last: mean predicted sigma there."""
-    prop = np.asarray(episode["prop"], np.float64)
-    mu = np.asarray(episode["mu"], np.float64)
-    sigma = np.asarray(episode["sigma"], np.float64)
-    ok = np.all(np.isfinite(mu), axis=0) & np.all(np.isfinite(sigma), axis=0) & np.isfinite(prop)
-    row = dict(mae=None, mae_std=None, nll=None, mae_curve=[], sigma_last=None,
-               eval_nan_episodes=int((~ok).sum()), episodes=int(ok.size))
-    if ok.any():
-        err = np.abs(mu[:, ok] - prop[None, ok])
-        z = (prop[ok] - mu[-1, ok]) / sigma[-1, ok]
-        nll = 0.5 * z ** 2 + np.log(sigma[-1, ok] * math.sqrt(2 * math.pi))
-        row.update(mae=float(err[-1].mean()), mae_std=float(err[-1].std()), nll=float(nll.mean()),
-                   mae_curve=[float(v) for v in err.mean(axis=1)], sigma_last=float(sigma[-1, ok].mean()))
-    return row
+    """Protocol metrics of one evaluation (host numpy): activetouch.metrics.summarise of the
+    predictions mu, sigma f[T+1, E] against prop f[E] (the last row: after the final observation),
+    plus `episodes` (E). TD3 defines no informative contact here (contact_rate None)."""
+    mu, sigma = np.asarray(episode["mu"], np.float64), np.asarray(episode["sigma"], np.float64)
+    row, _ = summarise(mu.T, sigma.T, episode["prop"])
+    return dict(row, episodes=int(mu.shape[1]))
 
 
 def _finite_or_none(x) -> float | None:
@@ -373,7 +363,7 @@ def run_td3(task: str, steps: int, seed: int, out_dir: str | os.PathLike | None,
     evaluation to `out_dir/metrics.jsonl` (the file is started afresh) and returns the rows.
 
     Each row (activetouch.metrics schema): env_steps, mae, mae_std (physical units, last decision
-    step, over eval_episodes), nll, mae_curve (MAE per decision step), sigma_last,
+    estimate, after the final observation, over eval_episodes), nll, mae_curve (f[T+1]), final_sigma, contact_rate (None),
     eval_nan_episodes, episodes, wall_s (since start, including compilation), task,
     method="td3", seed, backend, mean_reward, critic_loss, actor_loss, updates, nonfinite_losses,
     nonfinite_obs (the last six: of the training chunk before this evaluation).
