@@ -172,14 +172,14 @@ RENAMED = {"train_steps": "train.steps_per_epoch"}
 
 
 def config_from_dict(cls, d: dict):
-    """Rebuilds a (nested) frozen dataclass from config_to_dict output (lists -> tuples); a
-    LoopConfig's RENAMED fields are moved to their new place."""
-    if cls is LoopConfig and any(old in d for old in RENAMED):
-        d = dict(d, train=dict(d.get("train", {})))
+    """Rebuilds a (nested) frozen dataclass from config_to_dict output (lists -> tuples, at any
+    depth); a LoopConfig's RENAMED fields are moved to their new place."""
+    if cls is LoopConfig:
+        d = dict(d)
         for old, new in RENAMED.items():
             if old in d:
                 group, field_name = new.split(".")
-                d[group][field_name] = d.pop(old)
+                d[group] = dict(d.get(group, {}), **{field_name: d.pop(old)})
     kwargs = {}
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for name, value in d.items():
@@ -188,11 +188,14 @@ def config_from_dict(cls, d: dict):
         default = fields[name].default
         if dataclasses.is_dataclass(default):
             kwargs[name] = config_from_dict(type(default), value)
-        elif cls is LoopConfig and name == "env":  # [[name, value], ...] from JSON
-            kwargs[name] = tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in value)
         else:
-            kwargs[name] = tuple(value) if isinstance(value, list) else value
+            kwargs[name] = _as_tuples(value)
     return cls(**kwargs)
+
+
+def _as_tuples(value):
+    """JSON lists back to the tuples they were written from, nested ones too (e.g. LoopConfig.env)."""
+    return tuple(_as_tuples(v) for v in value) if isinstance(value, list) else value
 
 
 def _parse_value(path: str, text: str, current):

@@ -56,9 +56,14 @@ def comparable(row: dict) -> dict:
 def contact_rate(episodes, rows=None) -> float | None:
     """Fraction of episodes (of `rows`, default all) with the informative contact; None if the
     task defines none or no row is given."""
-    if episodes.informative is None:
+    return informative_fraction(episodes.informative, rows)
+
+
+def informative_fraction(informative, rows=None) -> float | None:
+    """Mean of informative bool[N] (over `rows`, default all); None if it is None or no row is given."""
+    if informative is None:
         return None
-    hits = episodes.informative if rows is None else episodes.informative[rows]
+    hits = np.asarray(informative) if rows is None else np.asarray(informative)[rows]
     return float(np.mean(hits)) if hits.size else None
 
 
@@ -81,14 +86,13 @@ def summarise(estimate, sigma, truth, finite=None, informative=None) -> tuple[di
     with np.errstate(invalid="ignore", divide="ignore"):
         nll = 0.5 * ((mean[:, -1] - truth) / std[:, -1]) ** 2 + np.log(std[:, -1]) + 0.5 * math.log(2 * math.pi)
     g = ok.nonzero()[0]
-    hits = None if informative is None else np.asarray(informative)[g]
     row = {
         "mae": float(err[g, -1].mean()) if g.size else None,
         "mae_std": float(err[g, -1].std()) if g.size else None,
         "mae_curve": err[g].mean(0).round(6).tolist() if g.size else None,
         "nll": float(nll[g].mean()) if g.size else None,
         "final_sigma": float(std[g, -1].mean()) if g.size else None,
-        "contact_rate": float(np.mean(hits)) if hits is not None and hits.size else None,
+        "contact_rate": informative_fraction(informative, g),
         "eval_nan_episodes": int((~ok).sum()),
     }
     return row, {"estimate": mean[:, -1], "sigma": std[:, -1], "truth": truth, "finite": ok}

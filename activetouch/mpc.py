@@ -255,10 +255,8 @@ def uniform_in_box(key, config: PlanConfig, shape, dtype=jnp.float32):
 
 
 def waypoint_speeds(key, config: PlanConfig, shape, dtype=jnp.float32):
-    """Per-axis step limits f32[*shape] (m) of waypoint reaches: uniform in
-    [waypoint_min_speed_m, action_limit_m], or None when waypoint_min_speed_m is None (full speed)."""
-    if config.waypoint_min_speed_m is None:
-        return None
+    """Per-axis step limits f32[*shape] (m) of waypoint reaches, uniform in
+    [waypoint_min_speed_m, action_limit_m] (config.waypoint_min_speed_m must be set)."""
     return jax.random.uniform(key, tuple(shape), dtype, config.waypoint_min_speed_m, config.action_limit_m)
 
 

@@ -16,14 +16,12 @@ there; if it cannot, neither did the learned filter in our runs.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 
-import jax
 import numpy as np
+from random_reach import collect_episodes  # experiments/random_reach.py (this folder)
 
-from activetouch.collect import OBS_SCALE, Collector, rest_observation
+from activetouch.collect import OBS_SCALE
 from activetouch.loop_config import apply_overrides
-from activetouch.models import init_params
 from activetouch.presets import CPU_TASKS, cpu_config
 
 MOTIONS = {
@@ -33,19 +31,6 @@ MOTIONS = {
     "waypoint slow": ("random", dict(waypoint_min_speed_m=0.005)),
     "waypoint p 0.05": ("random", dict(waypoint_switch_prob=0.05)),
 }
-
-
-def collect(task: str, motion: str, episodes: int, seed: int, overrides: list[str] = ()):
-    """`episodes` episodes of `motion` (MOTIONS) under the task's CPU config with `overrides`
-    (`key=value`, e.g. env.push_delta_m=0.05): activetouch.collect.Episodes."""
-    method, plan_changes = MOTIONS[motion]
-    config = apply_overrides(cpu_config(task, method, seed), list(overrides))
-    config = dataclasses.replace(config, plan=config.plan.replace(**plan_changes)).resolved()
-    collector = Collector(config, episodes, rest_observation(config))
-    try:
-        return collector(init_params(jax.random.key(seed), config.model), jax.random.key(seed + 1))
-    finally:
-        collector.close()
 
 
 def summaries(episodes) -> np.ndarray:
@@ -88,7 +73,8 @@ def main(argv=None) -> None:
     print("|---|---|---|---|---|")
     for task in args.tasks:
         for motion in args.motions:
-            ep = collect(task, motion, args.episodes, args.seed, args.config)
+            method, plan_changes = MOTIONS[motion]
+            ep = collect_episodes(task, method, plan_changes, args.episodes, args.seed, args.config)
             ok = ep.finite
             x, y = summaries(ep)[ok], ep.prop[ok].astype(np.float64)
             low, high = apply_overrides(cpu_config(task, "hand", 0), args.config).task_config().property_range

@@ -18,22 +18,28 @@ import dataclasses
 import jax
 
 from activetouch.collect import Collector, rest_observation
+from activetouch.loop_config import apply_overrides
 from activetouch.metrics import contact_rate as informative_fraction
 from activetouch.models import init_params
 from activetouch.presets import CPU_TASKS, cpu_config
 
 
-def contact_rate(task: str, plan_changes: dict, episodes: int, seed: int) -> float:
-    """Fraction of `episodes` random-motion episodes (the CPU config's plan with `plan_changes`)
-    with the informative contact."""
-    config = cpu_config(task, "random", seed)
+def collect_episodes(task: str, method: str, plan_changes: dict, episodes: int, seed: int, overrides=()):
+    """`episodes` episodes of `method` under the task's CPU config with `overrides` (`key=value`)
+    and `plan_changes`, an untrained estimator (the motion does not depend on it): collect.Episodes."""
+    config = apply_overrides(cpu_config(task, method, seed), list(overrides))
     config = dataclasses.replace(config, plan=config.plan.replace(**plan_changes)).resolved()
     collector = Collector(config, episodes, rest_observation(config))
     try:
-        params = init_params(jax.random.key(seed), config.model)
-        return informative_fraction(collector(params, jax.random.key(seed + 1)))
+        return collector(init_params(jax.random.key(seed), config.model), jax.random.key(seed + 1))
     finally:
         collector.close()
+
+
+def contact_rate(task: str, plan_changes: dict, episodes: int, seed: int) -> float:
+    """Fraction of `episodes` random-motion episodes (the CPU config's plan with `plan_changes`)
+    with the informative contact."""
+    return informative_fraction(collect_episodes(task, "random", plan_changes, episodes, seed))
 
 
 def main(argv=None) -> None:
