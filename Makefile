@@ -23,15 +23,20 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m activetouch demo
 
+# Tests run on TEST_WORKERS processes (pytest-xdist); each test module stays on one worker, so
+# its module-scoped fixtures are built once.
+TEST_WORKERS ?= 2
+XDIST = -n $(TEST_WORKERS) --dist loadscope
+
 test: $(STAMP)
-	$(PY) -m pytest -q --durations=20
+	$(PY) -m pytest -q $(XDIST) --durations=20
 
 # A subset of `make test` to run on every edit (tests marked `fast`; under 3 minutes on 2 cores).
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "fast and not slow"
+	$(PY) -m pytest -q $(XDIST) -m "fast and not slow"
 
 test-slow: $(STAMP)
-	$(PY) -m pytest -q -m slow
+	$(PY) -m pytest -q $(XDIST) -m slow
 
 # The CPU sweep (activetouch/sweep.py): every task x method x seed, resumable; results (small
 # files) under experiments/results/cpu, checkpoints under runs/sweep.
