@@ -88,7 +88,7 @@ def _compiled(config: LoopConfig, batch: int):
     """Cached on the fields the compiled code depends on (not steps, seed, eval period, ...)."""
     relevant = dataclasses.replace(config, steps=0, seed=0, eval_every=1, eval_episodes=1, eval_at_start=True,
                                    train=dataclasses.replace(config.train, steps_per_epoch=1), refresh_every=1,
-                                   buffer_episodes=1, checkpoint_keep=1, nthread=1)
+                                   buffer_episodes=config.batch, checkpoint_keep=1, nthread=1)
     return _compiled_cached(relevant, batch)
 
 

@@ -17,6 +17,7 @@ from flax import struct
 
 from activetouch.config import ModelConfig
 from activetouch.filter import Belief, filter_sequence, initial_belief
+from activetouch.ring_buffer import ring_add_batch, ring_at
 
 
 @struct.dataclass
@@ -187,15 +188,12 @@ def empty_buffer(config) -> Dataset:
 
 
 def write_episodes(buffer: Dataset, episodes, cursor: int) -> tuple[Dataset, int, int]:
-    """Writes the FINITE episodes at rows cursor, cursor+1, ... (mod capacity).
+    """Writes the FINITE episodes at the ring's head (activetouch.ring_buffer): rows cursor,
+    cursor+1, ... (mod capacity), where `cursor` episodes were written before.
     Returns (buffer, new cursor, number written)."""
     keep = np.flatnonzero(episodes.finite)
     if keep.size == 0:
         return buffer, cursor, 0
-    rows = (cursor + np.arange(keep.size)) % buffer.n_episodes
-    put = lambda dst, src: dst.at[rows].set(jnp.asarray(src[keep], dst.dtype))  # noqa: E731
-    buffer = Dataset(obs=put(buffer.obs, episodes.obs), actions=put(buffer.actions, episodes.actions),
-                     property=put(buffer.property, episodes.prop),
-                     beliefs=Belief(mean=put(buffer.beliefs.mean, episodes.mean),
-                                      cov=put(buffer.beliefs.cov, episodes.cov)))
-    return buffer, cursor + int(keep.size), int(keep.size)
+    rows = Dataset(obs=episodes.obs[keep], actions=episodes.actions[keep], property=episodes.prop[keep],
+                   beliefs=Belief(mean=episodes.mean[keep], cov=episodes.cov[keep]))
+    return ring_add_batch(ring_at(buffer, cursor), rows).data, cursor + int(keep.size), int(keep.size)

@@ -12,7 +12,7 @@ import pytest
 
 from activetouch.baselines import TD3, TD3Config, evaluation_row, run_td3, run_td3_seeds
 from activetouch.baselines.augmented_env import AugmentedEnv
-from activetouch.baselines.replay import ring_add_batch, ring_init, ring_sample
+from activetouch.ring_buffer import ring_add_batch, ring_init, ring_sample
 from activetouch.baselines.running_stats import stats_init, stats_normalise, stats_update
 from activetouch.baselines.toy_task import ToyConfig, ToyEnv
 

@@ -50,7 +50,7 @@ from flax import struct
 
 from activetouch.baselines.augmented_env import ACTION_DIM, REWARDS, AugmentedEnv, AugState, spec_of
 from activetouch.baselines.networks import actor_apply, actor_init, twin_critic_apply, twin_critic_init
-from activetouch.baselines.replay import RingBuffer, ring_add_batch, ring_init, ring_sample
+from activetouch.ring_buffer import RingBuffer, ring_add_batch, ring_init, ring_sample
 from activetouch.baselines.running_stats import RunningStats, stats_init, stats_update
 from activetouch.metrics import summarise, validate_row
 

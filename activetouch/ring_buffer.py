@@ -1,14 +1,16 @@
-"""Replay buffer on the device: a fixed-capacity ring buffer held as a pytree of arrays.
+"""The one replay buffer: a fixed-capacity ring (FIFO) held as a pytree of arrays.
 
-Why not flashbax: it is not installed (house rule: no new packages), and TD3 needs only uniform
-sampling from a flat ring, which is ~30 lines of pure JAX.  Being a plain pytree, the buffer
-lives inside the training state, so it is carried through `lax.scan`, vmapped over seeds and
-checkpointed like any other array.
+Used for TD3's transitions (inside its training state: carried through `lax.scan`, vmapped over
+seeds, checkpointed like any other array) and for the loop's episodes (`data.write_episodes`,
+rows of a `Dataset`). Why not flashbax: it is not installed (house rule: no new packages), and
+both need only writes at the head and uniform sampling of the filled rows, ~30 lines of JAX.
 
 `data` is any pytree whose leaves have a leading capacity axis: leaf f32[C, ...].
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -19,7 +21,7 @@ from flax import struct
 class RingBuffer:
     """data: pytree of [C, ...] leaves; insert: i32[] next write row; size: i32[] filled rows (<= C)."""
 
-    data: dict
+    data: Any
     insert: jax.Array
     size: jax.Array
 
@@ -34,7 +36,13 @@ def ring_init(example: dict, capacity: int) -> RingBuffer:
     return RingBuffer(data=data, insert=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
 
 
-def ring_add_batch(buffer: RingBuffer, batch: dict) -> RingBuffer:
+def ring_at(data, written: int) -> RingBuffer:
+    """The ring view of `data` (leaves [C, ...]) after `written` rows were added to it in all."""
+    cap = jax.tree.leaves(data)[0].shape[0]
+    return RingBuffer(data=data, insert=jnp.int32(written % cap), size=jnp.int32(min(written, cap)))
+
+
+def ring_add_batch(buffer: RingBuffer, batch) -> RingBuffer:
     """Write B transitions (leaves [B, ...]) at the ring head, overwriting the oldest when full."""
     n = jax.tree.leaves(batch)[0].shape[0]
     cap = buffer.capacity
