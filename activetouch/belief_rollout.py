@@ -50,10 +50,15 @@ The result equals `activetouch.filter.predict`/`update` applied step by step (te
 measured 1e-7 at the paper's sizes). Differences in numerics: the n x n block is not
 re-symmetrised each step, and the covariance update is always the downdate form
 (ModelConfig.joseph_update is not used here; the two agree in exact arithmetic).
+
+`RolloutConfig` gathers these choices (fused or reference, implicit steps, scan unroll, small
+solve, implicit Jacobian) and `candidate_log_sigmas(..., config)` applies them: the engine every
+planner shares (`mpc.PlanConfig.rollout`). None of them changes the result beyond rounding.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
@@ -63,6 +68,32 @@ from jax.scipy.linalg import solve_triangular
 
 SMALL_SOLVES = ("lapack", "unrolled")
 IMPLICIT_JACOBIANS = ("dense", "factored")
+IMPLEMENTATIONS = ("fused", "reference")
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """How a candidate's simulated belief is computed (speed only; module doc)."""
+
+    implementation: str = "fused"  # "fused" (belief_log_sigmas) or "reference" (filter.predict/update)
+    implicit_steps: int = 3  # final steps whose covariance stays implicit (module doc 2)
+    scan_unroll: int = 1  # lax.scan unroll of the explicit steps
+    # D x D innovation solve, one of SMALL_SOLVES (module doc 5); "unrolled" measured 1.6x faster
+    # per plan on a 2-core CPU at K = 256, 3 % on an H100 at K = 4096
+    small_solve: str = "unrolled"
+    # how implicit steps apply F_s, one of IMPLICIT_JACOBIANS (module doc 6); "factored" with
+    # implicit_steps = horizon forms no per-candidate n x n array: for GPUs
+    implicit_jacobian: str = "dense"
+
+    def __post_init__(self):
+        for name in ("implicit_steps", "scan_unroll"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"RolloutConfig.{name} must be an int >= 1, got {value!r}")
+        for name, choices in (("implementation", IMPLEMENTATIONS), ("small_solve", SMALL_SOLVES),
+                              ("implicit_jacobian", IMPLICIT_JACOBIANS)):
+            if getattr(self, name) not in choices:
+                raise ValueError(f"RolloutConfig.{name} must be one of {choices}, got {getattr(self, name)!r}")
 
 
 class RolloutNoise(NamedTuple):
@@ -365,6 +396,16 @@ def belief_log_sigmas_reference(params, belief, x0, actions, noise: RolloutNoise
 
     _, log_sigma = jax.lax.scan(step, (belief, x0[:n], x0[n]), (actions, noise.process, noise.obs))
     return log_sigma
+
+
+def candidate_log_sigmas(params, belief, x0, actions, noise: RolloutNoise, config: RolloutConfig) -> jax.Array:
+    """log sigma^m_t f32[H] of one candidate (actions f32[H, A]) in one simulated world (x0
+    f32[n+1], noise with leading axis H), computed as `config` says."""
+    if config.implementation == "reference":
+        return belief_log_sigmas_reference(params, belief, x0, actions, noise)
+    return belief_log_sigmas(params, belief, x0, actions, noise, unroll=config.scan_unroll,
+                             implicit_steps=config.implicit_steps, small_solve=config.small_solve,
+                             implicit_jacobian=config.implicit_jacobian)
 
 
 def rollout_flops(config, horizon: int, implicit_steps: int = 1, implicit_jacobian: str = "dense") -> dict:

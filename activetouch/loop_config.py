@@ -5,6 +5,7 @@ command line fails fast (before distrax, MuJoCo or anything compiles).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -88,6 +89,9 @@ class LoopConfig:
             low = 0 if name in ("steps", "seed") else 1
             if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
                 raise ValueError(f"LoopConfig.{name} must be an int >= {low}, got {value!r}")
+        if self.buffer_episodes < self.batch:
+            raise ValueError(f"LoopConfig.buffer_episodes={self.buffer_episodes} must hold one iteration's "
+                             f"batch={self.batch} episodes")
         if self.matmul_precision not in MATMUL_PRECISIONS:
             raise ValueError(f"LoopConfig.matmul_precision: unknown {self.matmul_precision!r}; "
                              f"valid: {', '.join(MATMUL_PRECISIONS)}")
@@ -167,19 +171,41 @@ def config_to_dict(config) -> dict:
     return dataclasses.asdict(config)
 
 
-# Fields that moved: old name -> new dotted path (checkpoints written before are migrated).
-RENAMED = {"train_steps": "train.steps_per_epoch"}
+# Fields that moved: old dotted path -> new dotted path (checkpoints written before are migrated;
+# the old path on the command line is refused with the new one).
+RENAMED = {
+    "train_steps": "train.steps_per_epoch",
+    "plan.rollout": "plan.rollout.implementation",  # the rollout's settings became PlanConfig.rollout
+    **{f"plan.{name}": f"plan.rollout.{name}" for name in ("implicit_steps", "scan_unroll", "small_solve",
+                                                           "implicit_jacobian")},
+}
+
+
+def _migrated(d: dict) -> dict:
+    """A LoopConfig dict with every value found at an old RENAMED path (a value, not a group)
+    moved to its new path."""
+    d = copy.deepcopy(d)
+    for old, new in RENAMED.items():
+        *parents, leaf = old.split(".")
+        node = d
+        for name in parents:
+            node = node.get(name) if isinstance(node, dict) else None
+        if not isinstance(node, dict) or leaf not in node or isinstance(node[leaf], dict):
+            continue
+        value = node.pop(leaf)
+        *parents, leaf = new.split(".")
+        node = d
+        for name in parents:
+            node = node.setdefault(name, {})
+        node[leaf] = value
+    return d
 
 
 def config_from_dict(cls, d: dict):
     """Rebuilds a (nested) frozen dataclass from config_to_dict output (lists -> tuples, at any
     depth); a LoopConfig's RENAMED fields are moved to their new place."""
     if cls is LoopConfig:
-        d = dict(d)
-        for old, new in RENAMED.items():
-            if old in d:
-                group, field_name = new.split(".")
-                d[group] = dict(d.get(group, {}), **{field_name: d.pop(old)})
+        d = _migrated(d)
     kwargs = {}
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for name, value in d.items():

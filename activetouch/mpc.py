@@ -19,6 +19,9 @@
    clip(g_k - p_t, +-s_k): slow reaches (a gentle, steady push) and fast ones.
 2. One simulated world per plan (common random numbers, default): a state x_0 ~ b_0 and process
    and observation noise shared by all K candidates, so candidates differ only by their actions.
+   With `shared_worlds` = M > 1 (beyond the paper, which samples states from the belief but gives
+   no count), M such worlds, shared by all candidates, and each candidate's log sigma is the mean
+   over them: an estimate of the expected cost instead of one sample of it.
 3. For every candidate, the fused belief rollout (`activetouch.belief_rollout`) gives
    log sigma^m_t, t = 1..H; the cost is J = sum_t log sigma^m_t (normalised units; the argmin is
    the same in physical units).
@@ -32,9 +35,10 @@ is the cheapest of all K.
 
 Speed: the rollout never builds a Jacobian by autodiff over the latent (analytic GRU Jacobian,
 D = 13 reverse passes for the observation model), keeps the augmented covariance in blocks, and
-skips the predicted covariance of the last `implicit_steps` steps; `small_solve` picks how the
-13 x 13 innovation covariance is factored (LAPACK-style calls or an unrolled, fusible loop); see
-`belief_rollout` and `python -m activetouch bench plan`.
+skips the predicted covariance of the last `rollout.implicit_steps` steps; `rollout.small_solve`
+picks how the 13 x 13 innovation covariance is factored (LAPACK-style calls or an unrolled,
+fusible loop); see `belief_rollout.RolloutConfig` and `python -m activetouch bench plan`. A new
+planner (CEM, MPPI, gradient-based) reuses that engine through `PlanConfig.rollout`.
 
 Batching over environments is the caller's `jax.vmap` over (belief, key[, tip_position]); see
 `plan_batch`. `plan_jit` is `plan` jitted with the config static: it compiles once per config.
@@ -45,7 +49,6 @@ returned action is NaN.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -53,11 +56,9 @@ import jax
 import jax.numpy as jnp
 
 from activetouch.belief_rollout import (
-    IMPLICIT_JACOBIANS,
-    SMALL_SOLVES,
+    RolloutConfig,
     RolloutNoise,
-    belief_log_sigmas,
-    belief_log_sigmas_reference,
+    candidate_log_sigmas,
     sample_states,
 )
 
@@ -98,20 +99,21 @@ class PlanConfig:
     tip_gain: float = 0.22
     workspace_low_m: tuple[float, ...] | None = None  # absolute box for the tip, used with tip_position
     workspace_high_m: tuple[float, ...] | None = None
-    common_random_numbers: bool = True  # one simulated world shared by all candidates
+    common_random_numbers: bool = True  # simulated worlds shared by all candidates (else one per candidate)
+    # With common_random_numbers: how many simulated worlds (a state x_0 ~ b_0 and noise) every
+    # candidate is rolled out in; its cost is the mean over them (module doc 2). 1: one world, as
+    # before this option. More worlds estimate the expected cost, so that the argmin over many
+    # candidates picks less often the one that happens to look informative in a single sample.
+    shared_worlds: int = 1
     cem_iterations: int = 0  # 0 = the paper's random shooting; else rounds of CEM re-sampling
     cem_elite_fraction: float = 0.1  # elites = this fraction of the candidates evaluated so far
     cem_min_std_m: float = 0.005  # floor of the CEM sampling std
-    rollout: str = "fused"  # "fused" (belief_rollout) or "reference" (filter.predict/update)
-    implicit_steps: int = 3  # final steps whose covariance stays implicit (belief_rollout doc)
-    scan_unroll: int = 1  # lax.scan unroll of the explicit steps
-    small_solve: str = "unrolled"  # D x D innovation solve, "unrolled" or "lapack" (belief_rollout doc 5;
-    # unrolled measured 1.6x faster per plan on a 2-core CPU at K = 256, 3 % on an H100 at K = 4096)
-    implicit_jacobian: str = "dense"  # how implicit steps apply F_s, "dense" or "factored" (belief_rollout
-    # doc 6; "factored" with implicit_steps = horizon forms no per-candidate n x n array: for GPUs)
+    # How each candidate's belief is simulated (belief_rollout.RolloutConfig): the engine any
+    # planner reuses; its choices change speed, not the plan.
+    rollout: RolloutConfig = RolloutConfig()
 
     def __post_init__(self):
-        for name in ("num_candidates", "horizon", "implicit_steps", "scan_unroll"):
+        for name in ("num_candidates", "horizon", "shared_worlds"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise ValueError(f"PlanConfig.{name} must be an int >= 1, got {value!r}")
@@ -149,13 +151,11 @@ class PlanConfig:
             )
         if not 0 < self.cem_elite_fraction <= 1:
             raise ValueError(f"PlanConfig.cem_elite_fraction must be in (0, 1], got {self.cem_elite_fraction!r}")
-        if self.rollout not in ("fused", "reference"):
-            raise ValueError(f"PlanConfig.rollout must be 'fused' or 'reference', got {self.rollout!r}")
-        if self.small_solve not in SMALL_SOLVES:
-            raise ValueError(f"PlanConfig.small_solve must be one of {SMALL_SOLVES}, got {self.small_solve!r}")
-        if self.implicit_jacobian not in IMPLICIT_JACOBIANS:
-            raise ValueError(f"PlanConfig.implicit_jacobian must be one of {IMPLICIT_JACOBIANS}, "
-                             f"got {self.implicit_jacobian!r}")
+        if self.shared_worlds > 1 and not self.common_random_numbers:
+            raise ValueError(f"PlanConfig.shared_worlds={self.shared_worlds} needs common_random_numbers=True "
+                             "(without it every candidate has its own world)")
+        if not isinstance(self.rollout, RolloutConfig):
+            raise ValueError(f"PlanConfig.rollout must be a belief_rollout.RolloutConfig, got {self.rollout!r}")
 
     @property
     def round_sizes(self) -> tuple[int, ...]:
@@ -307,20 +307,19 @@ def vmap_candidates(rollout_one, params, belief, candidates, x0, noise, per_cand
 
 def _evaluate(params, belief, candidates, worlds, world_offset: int, config: PlanConfig, map_candidates):
     """Costs f32[N] and log sigmas f32[N, H] of candidates f32[N, H, A]."""
-    if config.rollout == "fused":
-        rollout = functools.partial(
-            belief_log_sigmas, implicit_steps=config.implicit_steps, unroll=config.scan_unroll,
-            small_solve=config.small_solve, implicit_jacobian=config.implicit_jacobian,
-        )
-    else:
-        rollout = belief_log_sigmas_reference
 
-    def rollout_one(p, b, seq, x, nz):
-        return rollout(p, b, x, seq, nz)
+    def in_one_world(p, b, seq, x, nz):
+        return candidate_log_sigmas(p, b, x, seq, nz, config.rollout)
 
+    def in_shared_worlds(p, b, seq, xs, nzs):  # worlds with a leading axis M: the mean log sigma
+        return jnp.mean(jax.vmap(in_one_world, in_axes=(None, None, None, 0, 0))(p, b, seq, xs, nzs), axis=0)
+
+    rollout_one = in_one_world
     x0, noise = worlds
-    if config.common_random_numbers:
+    if config.common_random_numbers and config.shared_worlds == 1:
         x0, noise = x0[0], jax.tree.map(lambda a: a[0], noise)
+    elif config.common_random_numbers:
+        rollout_one = in_shared_worlds
     else:
         n = candidates.shape[0]
         x0 = x0[world_offset : world_offset + n]
@@ -376,7 +375,7 @@ def plan(params, belief, key, config: PlanConfig = PlanConfig(), *, tip_position
     a_dim = params.config.action_dim
     dtype = belief.mean.dtype
     k_worlds, k_cand = jax.random.split(key)
-    num_worlds = 1 if config.common_random_numbers else config.num_candidates
+    num_worlds = config.shared_worlds if config.common_random_numbers else config.num_candidates
     worlds = _worlds(k_worlds, params, belief, config, num_worlds)
     round_keys = jax.random.split(k_cand, len(config.round_sizes))
 

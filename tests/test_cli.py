@@ -41,7 +41,8 @@ def test_help_of_every_subcommand(command, capsys):
     (["--method", "sac"], "method"),
     (["--backend", "gpu"], "backend"),
     (["--config", "matmul_precision=tf32"], "matmul_precision"),
-    (["--config", "plan.small_solve=qr"], "small_solve"),
+    (["--config", "plan.rollout.small_solve=qr"], "small_solve"),
+    (["--config", "plan.small_solve=unrolled"], "plan.rollout.small_solve"),  # moved: refused with its new place
     (["--config", "plan.candidates=grid"], "candidates"),
     (["--config", "model.property_high=0.5"], "property_low/high"),  # the task's range is not overwritten
 ])

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from activetouch import filter as F
+from activetouch.belief_rollout import RolloutConfig
 from activetouch.config import ModelConfig, TrainConfig
 from activetouch.collect import Collector, Episodes, rest_observation
 from activetouch.data import empty_buffer, write_episodes
@@ -169,7 +170,8 @@ def test_overrides_parse_types_and_name_the_bad_field():
     assert TINY.resolved().plan.workspace_low_m == HeightConfig().workspace_low_m
     for bad, field in [("batch", "malformed"), ("=3", "malformed"), ("bogus=1", "bogus"), ("model.nope=1", "model.nope"),
                        ("batch=x", "batch"), ("plan.horizon=0", "horizon"), ("plan.num_candidates=0", "num_candidates"),
-                       ("steps=-1", "steps"), ("task=cube", "task"), ("model=3", "model")]:
+                       ("steps=-1", "steps"), ("task=cube", "task"), ("model=3", "model"),
+                       ("buffer_episodes=2", "buffer_episodes=2 must hold")]:
         with pytest.raises(ValueError, match=field):
             apply_overrides(TINY, [bad])
     assert config_from_dict(LoopConfig, config_to_dict(c)) == c
@@ -178,6 +180,12 @@ def test_overrides_parse_types_and_name_the_bad_field():
         apply_overrides(TINY, ["train_steps=4"])
     old = config_to_dict(c) | {"train_steps": 7}
     assert config_from_dict(LoopConfig, old) == dataclasses.replace(c, train=dataclasses.replace(c.train, steps_per_epoch=7))
+    # the rollout's settings, once PlanConfig fields, now PlanConfig.rollout's
+    with pytest.raises(ValueError, match="now 'plan.rollout.implicit_steps'"):
+        apply_overrides(TINY, ["plan.implicit_steps=2"])
+    old_plan = {k: v for k, v in config_to_dict(c)["plan"].items() if k != "rollout"}
+    old = config_to_dict(c) | {"plan": old_plan | {"rollout": "reference", "implicit_steps": 2, "small_solve": "lapack"}}
+    assert config_from_dict(LoopConfig, old).plan.rollout == RolloutConfig("reference", implicit_steps=2, small_solve="lapack")
 
 
 @pytest.mark.fast

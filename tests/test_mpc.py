@@ -10,8 +10,10 @@ from jax.scipy.linalg import solve_triangular
 from activetouch import filter as ekf
 from activetouch import models
 from activetouch.belief_rollout import (
+    RolloutConfig,
     belief_log_sigmas,
     belief_log_sigmas_reference,
+    candidate_log_sigmas,
     cholesky_unrolled,
     sample_rollout_noise,
     solve_lower_unrolled,
@@ -231,12 +233,18 @@ def test_waypoint_plan_keeps_the_argmin_and_warm_start(small_params):
 @pytest.mark.parametrize(
     "field,value",
     [("candidates", "grid"), ("waypoint_switch_prob", 1.5), ("waypoint_min_speed_m", 0.0), ("waypoint_min_speed_m", 0.06), ("num_candidates", 0), ("horizon", 0), ("action_std_m", -0.1), ("action_limit_m", -1.0),
-     ("cem_elite_fraction", 0.0), ("rollout", "jacfwd"), ("small_solve", "cusolver"),
-     ("implicit_jacobian", "sparse")],
+     ("cem_elite_fraction", 0.0), ("rollout", "fused")],
 )
 def test_bad_config_raises_before_compiling(field, value):
     with pytest.raises(ValueError, match=field):
         PlanConfig(**{field: value})
+
+
+@pytest.mark.parametrize("field,value", [("implementation", "jacfwd"), ("small_solve", "cusolver"),
+                                         ("implicit_jacobian", "sparse"), ("implicit_steps", 0), ("scan_unroll", 0)])
+def test_bad_rollout_config_raises_before_compiling(field, value):
+    with pytest.raises(ValueError, match=field):
+        RolloutConfig(**{field: value})
 
 
 def test_bad_belief_shape_raises():
@@ -417,11 +425,11 @@ def test_belief_log_sigmas_unrolled_equals_lapack_and_reference(implicit_steps):
 
 
 def test_plan_config_small_solve_reaches_the_rollout(small_params):
-    """PlanConfig.small_solve="unrolled" removes the triangular solves from the traced plan (the
+    """RolloutConfig.small_solve="unrolled" removes the triangular solves from the traced plan (the
     belief's own state-sampling Cholesky stays) and gives the same costs."""
     belief = _random_belief(jax.random.key(25), SMALL.state_dim)
     key = jax.random.key(26)
-    configs = {name: PlanConfig(num_candidates=8, horizon=3, implicit_steps=1, small_solve=name)
+    configs = {name: PlanConfig(num_candidates=8, horizon=3, rollout=RolloutConfig(implicit_steps=1, small_solve=name))
                for name in ("lapack", "unrolled")}
     prims = {name: _primitives(lambda b, k, c=c: plan(small_params, b, k, c), belief, key)
              for name, c in configs.items()}
@@ -483,3 +491,23 @@ def test_factored_all_implicit_rollout_forms_no_per_candidate_square_array(small
     assert square_shapes("dense") and not square_shapes("factored")
     np.testing.assert_allclose(jax.jit(costs("factored"))(candidates), jax.jit(costs("dense"))(candidates),
                                rtol=1e-5, atol=1e-5)
+
+
+def test_shared_worlds_average_each_candidates_log_sigma_over_the_same_worlds(small_params):
+    """PlanConfig.shared_worlds = M: every candidate's cost is the mean, over the same M sampled
+    worlds, of its single-world cost; the worlds differ, so the average is not one of them."""
+    from activetouch import mpc
+
+    belief = _random_belief(jax.random.key(30), SMALL.state_dim)
+    config = PlanConfig(num_candidates=6, horizon=3, shared_worlds=3)
+    key = jax.random.key(31)
+    _, info = jax.jit(plan, static_argnames="config")(small_params, belief, key, config)
+    x0, noise = mpc._worlds(jax.random.split(key)[0], small_params, belief, config, 3)
+    per_world = np.stack([
+        jax.vmap(lambda seq, m=m: candidate_log_sigmas(small_params, belief, x0[m], seq,
+                                                       jax.tree.map(lambda a: a[m], noise), config.rollout))(
+            info.candidates).sum(-1) for m in range(3)])
+    np.testing.assert_allclose(info.costs, per_world.mean(0), rtol=1e-5, atol=1e-5)
+    assert np.ptp(per_world, axis=0).min() > 1e-4
+    with pytest.raises(ValueError, match="shared_worlds"):
+        PlanConfig(shared_worlds=2, common_random_numbers=False)

@@ -23,19 +23,19 @@ import numpy as np
 
 
 def add_arguments(parser) -> None:
-    from activetouch.belief_rollout import IMPLICIT_JACOBIANS, SMALL_SOLVES
+    from activetouch.belief_rollout import IMPLEMENTATIONS, IMPLICIT_JACOBIANS, SMALL_SOLVES
 
     parser.add_argument("--candidates", type=int, nargs="+", default=[256], help="K values")
     parser.add_argument("--horizon", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--rollout", choices=("fused", "reference"), default="fused")
+    parser.add_argument("--rollout", choices=IMPLEMENTATIONS, default="fused")
     parser.add_argument("--unroll", type=int, default=1, help="lax.scan unroll of the explicit steps")
     parser.add_argument("--implicit-steps", type=int, default=None,
-                        help="final steps with the implicit covariance (default: PlanConfig's)")
+                        help="final steps with the implicit covariance (default: RolloutConfig's)")
     parser.add_argument("--small-solve", choices=SMALL_SOLVES, default=None,
-                        help="13 x 13 innovation Cholesky/solve (default: PlanConfig's)")
+                        help="13 x 13 innovation Cholesky/solve (default: RolloutConfig's)")
     parser.add_argument("--implicit-jacobian", choices=IMPLICIT_JACOBIANS, default=None,
-                        help="how implicit steps apply F_s (default: PlanConfig's); "
+                        help="how implicit steps apply F_s (default: RolloutConfig's); "
                              "'factored' with --implicit-steps = --horizon forms no per-candidate n x n array")
     parser.add_argument("--precision", choices=("default", "high", "highest"), default="default",
                         help="jax.default_matmul_precision (GPU: default = TF32 tensor cores)")
@@ -143,31 +143,32 @@ def time_plan(params, belief, config, repeats: int, seed: int = 0) -> dict:
 
 
 def _config(args, k: int):
+    from activetouch.belief_rollout import RolloutConfig
     from activetouch.mpc import PlanConfig
 
-    return PlanConfig(num_candidates=k, horizon=args.horizon, rollout=args.rollout,
-                      implicit_steps=args.implicit_steps, scan_unroll=args.unroll,
-                      small_solve=args.small_solve, implicit_jacobian=args.implicit_jacobian)
+    return PlanConfig(num_candidates=k, horizon=args.horizon, rollout=RolloutConfig(
+        implementation=args.rollout, implicit_steps=args.implicit_steps, scan_unroll=args.unroll,
+        small_solve=args.small_solve, implicit_jacobian=args.implicit_jacobian))
 
 
 def _plan_records(args, params, belief) -> list[dict]:
     from activetouch.belief_rollout import rollout_flops
-    from activetouch.mpc import PlanConfig
 
     flops = rollout_flops(params.config, args.horizon, args.implicit_steps, args.implicit_jacobian)
     records = []
     for k in args.candidates:
         config = _config(args, k)
+        engine = config.rollout
         rec = {"benchmark": "plan", "candidates": k, "horizon": args.horizon, "rollout": args.rollout,
-               "implicit_steps": config.implicit_steps, "small_solve": config.small_solve,
-               "implicit_jacobian": config.implicit_jacobian, "matmul_precision": args.precision}
+               "implicit_steps": engine.implicit_steps, "small_solve": engine.small_solve,
+               "implicit_jacobian": engine.implicit_jacobian, "matmul_precision": args.precision}
         rec.update(time_plan(params, belief, config, args.repeats, args.seed))
         fpp = k * flops["per_candidate"]
         rec["flops_per_plan"] = fpp
         xla = None
         if args.rollout == "fused":
-            xla = _xla_flops_per_plan(params, belief, k, args.horizon, config.implicit_steps, config.small_solve,
-                                      config.implicit_jacobian)
+            xla = _xla_flops_per_plan(params, belief, k, args.horizon, engine.implicit_steps, engine.small_solve,
+                                      engine.implicit_jacobian)
         rec["xla_flops_per_plan"] = xla
         rec["gflops_per_s_median"] = fpp / rec["ms_per_plan"] / 1e6
         rec["gflops_per_s_best"] = fpp / rec["ms_min"] / 1e6
@@ -262,14 +263,15 @@ def _compare_optimizers(args) -> list[dict]:
 
 
 def run(args) -> list[dict]:
-    from activetouch.mpc import PlanConfig
+    from activetouch.belief_rollout import RolloutConfig
 
+    default = RolloutConfig()
     if args.implicit_steps is None:
-        args.implicit_steps = PlanConfig().implicit_steps
+        args.implicit_steps = default.implicit_steps
     if args.small_solve is None:
-        args.small_solve = PlanConfig().small_solve
+        args.small_solve = default.small_solve
     if args.implicit_jacobian is None:
-        args.implicit_jacobian = PlanConfig().implicit_jacobian
+        args.implicit_jacobian = default.implicit_jacobian
     if args.realtime_step < 1 or args.realtime_start < args.realtime_step or args.realtime_start % args.realtime_step:
         raise ValueError(f"--realtime-start {args.realtime_start} must be a positive multiple of "
                          f"--realtime-step {args.realtime_step}")

@@ -71,23 +71,25 @@ def guarded(emit, part: str, fn, *args, **kwargs):
 
 
 def variant(name: str, k: int, horizon: int, precision: str = "default", **plan_fields) -> dict:
-    """A plan variant: {"name", "k", "horizon", "precision", "fields"} (fields for PlanConfig)."""
+    """A plan variant: {"name", "k", "horizon", "precision", "fields"} (RolloutConfig fields)."""
     return {"name": name, "k": k, "horizon": horizon, "precision": precision, "fields": plan_fields}
 
 
 def plan_config(v: dict):
+    from activetouch.belief_rollout import RolloutConfig
     from activetouch.mpc import PlanConfig
 
-    return PlanConfig(num_candidates=v["k"], horizon=v["horizon"], **v["fields"])
+    return PlanConfig(num_candidates=v["k"], horizon=v["horizon"], rollout=RolloutConfig(**v["fields"]))
 
 
 def settings(v: dict) -> dict:
-    """The variant's settings as recorded (the resolved PlanConfig fields that matter here)."""
+    """The variant's settings as recorded (the resolved rollout settings)."""
     c = plan_config(v)
+    r = c.rollout
     return {"variant": v["name"], "candidates": c.num_candidates, "horizon": c.horizon,
-            "small_solve": c.small_solve, "implicit_steps": c.implicit_steps,
-            "implicit_jacobian": c.implicit_jacobian,
-            "scan_unroll": c.scan_unroll, "matmul_precision": v["precision"]}
+            "small_solve": r.small_solve, "implicit_steps": r.implicit_steps,
+            "implicit_jacobian": r.implicit_jacobian,
+            "scan_unroll": r.scan_unroll, "matmul_precision": v["precision"]}
 
 
 def time_without_nan_check(params, belief, config, repeats: int) -> dict:

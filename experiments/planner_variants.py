@@ -1,0 +1,85 @@
+"""A trained run's final evaluation again, with the planner changed: is the search or the model
+what limits the learned planner?
+
+Restores RUN_DIR's newest checkpoint (a run of `activetouch train`, `make sweep` or
+experiments/ablate.py), then runs the sweep's final evaluation (100 fresh episodes whose
+properties depend only on the seed: `activetouch.demo.final_evaluation`) once with the run's own
+config and once per --variant, a comma-separated list of `key=value` overrides of it (e.g. more
+candidates, a longer horizon). The model is the same in every row, and so are the episodes'
+properties, so each variant's gain is a paired difference: mean and standard error over the
+episodes of |error of the run's config| - |error of the variant|.
+
+    python experiments/planner_variants.py runs/sweep/height/mpc/seed0 \
+        --variant plan.num_candidates=256 --variant plan.horizon=30
+
+Prints one JSON line per row: the overrides, mae, mae_se, contact_rate, the MAE of the episodes
+with and without the informative contact (Task.informative_contact), final_sigma, the paired
+gain (physical units; > 0: the variant's estimates are better) and its standard error, wall s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from activetouch.demo import final_evaluation
+from activetouch.loop import Run
+from activetouch.loop_config import apply_overrides
+from activetouch.metrics import evaluate_episodes
+
+
+def evaluate(run: Run, overrides: list[str], episodes: int) -> tuple[dict, np.ndarray]:
+    base = run.config
+    run.config = apply_overrides(base, overrides)
+    try:
+        t0 = time.perf_counter()
+        summary, collected = final_evaluation(run, episodes, return_episodes=True)
+        wall = time.perf_counter() - t0
+    finally:
+        run.config = base
+    _, per_episode, _ = evaluate_episodes(run.state.params, collected)  # the filter's estimates after the last step
+    err = np.where(per_episode["finite"], np.abs(per_episode["estimate"] - per_episode["truth"]), np.nan)
+    hit = None if collected.informative is None else np.asarray(collected.informative, bool)
+    split = {f"mae_{name}": float(np.nanmean(err[mask])) if mask is not None and mask.any() else None
+             for name, mask in (("contact", hit), ("no_contact", None if hit is None else ~hit))}
+    return {**summary, **split, "wall_s": round(wall, 1)}, err
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run_dir")
+    p.add_argument("--variant", action="append", default=[], metavar="K=V[,K=V...]",
+                   help="planner (or any config) overrides of the run's config; repeatable, one row each")
+    p.add_argument("--episodes", type=int, default=100)
+    args = p.parse_args(argv)
+    run = Run.resume(args.run_dir)
+    variants = [[o for o in v.split(",") if o] for v in args.variant]
+    for overrides in variants:  # bad overrides fail here, before anything is collected
+        try:
+            apply_overrides(run.config, overrides)
+        except ValueError as e:
+            run.close()
+            p.error(str(e))
+    try:
+        reference = None
+        for overrides in [[]] + variants:
+            row, err = evaluate(run, overrides, args.episodes)
+            if reference is None:
+                reference = err
+            gain = reference - err
+            ok = np.isfinite(gain)
+            print(json.dumps({"run": args.run_dir, "overrides": overrides,
+                              **{k: row[k] for k in ("mae", "mae_se", "contact_rate", "mae_contact", "mae_no_contact",
+                                                     "final_sigma", "eval_nan_episodes", "episodes", "wall_s")},
+                              "paired_gain": float(gain[ok].mean()),
+                              "paired_gain_se": float(gain[ok].std(ddof=1) / np.sqrt(ok.sum())) if ok.sum() > 1 else None}),
+                  flush=True)
+    finally:
+        run.close()
+
+
+if __name__ == "__main__":
+    main()
