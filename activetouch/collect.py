@@ -84,12 +84,28 @@ class Episodes:
 # Collection
 
 
+class CollectorKey(NamedTuple):
+    """Every LoopConfig value that a collector's compiled code reads, and nothing else: the cache
+    key of `_compiled`. `_compiled_cached` is given only this, so a field left out of it cannot
+    change the compiled code (runs differing in steps, seed, evaluation period, ... share it)."""
+
+    task: str
+    backend: str
+    env: tuple  # LoopConfig.env_overrides() as sorted (field, value) pairs
+    method: str
+    plan: object  # PlanConfig
+    warm_start: bool
+    horizon: int  # T, env steps per episode
+
+    @staticmethod
+    def of(config: LoopConfig) -> "CollectorKey":
+        return CollectorKey(config.task, config.backend, tuple(sorted(config.env_overrides().items())),
+                            config.method, config.plan, config.warm_start, config.horizon)
+
+
 def _compiled(config: LoopConfig, batch: int):
-    """Cached on the fields the compiled code depends on (not steps, seed, eval period, ...)."""
-    relevant = dataclasses.replace(config, steps=0, seed=0, eval_every=1, eval_episodes=1, eval_at_start=True,
-                                   train=dataclasses.replace(config.train, steps_per_epoch=1), refresh_every=1,
-                                   buffer_episodes=config.batch, checkpoint_keep=1, nthread=1)
-    return _compiled_cached(relevant, batch)
+    """The jitted pieces of a collector for `config` (compiled once per CollectorKey and batch)."""
+    return _compiled_cached(CollectorKey.of(config), batch)
 
 
 class Compiled(NamedTuple):
@@ -105,20 +121,21 @@ class Compiled(NamedTuple):
 
 
 @functools.lru_cache(maxsize=16)
-def _compiled_cached(config: LoopConfig, batch: int):
-    """The jitted pieces of a collector, shared by every Run with the same config (compile once)."""
+def _compiled_cached(key: CollectorKey, batch: int):
+    """The jitted pieces of a collector, shared by every Run with the same key (compile once). The
+    controller reads key.method, key.plan and key.warm_start (activetouch.controllers)."""
     import envs_mjx
 
-    if config.backend == "mjx":
-        env = envs_mjx.make(config.task, backend="mjx", **config.env_overrides())
+    if key.backend == "mjx":
+        env = envs_mjx.make(key.task, backend="mjx", **dict(key.env))
         task = env.task
     else:
         env = None
         from envs_mjx.tasks.base import get_task_class
 
-        task_cls = get_task_class(config.task)
-        task = task_cls(dataclasses.replace(task_cls.default_config(), **config.env_overrides()))
-    controller = make_controller(config, task)
+        task_cls = get_task_class(key.task)
+        task = task_cls(dataclasses.replace(task_cls.default_config(), **dict(key.env)))
+    controller = make_controller(key, task)
     act = jax.vmap(controller.act, in_axes=(None, 0, ObsInput(0, None, 0), 0, 0))
     filt = jax.vmap(F.filter_step, in_axes=(None, 0, 0, 0))
     def filter_raw(p, b, a, o, rest):
@@ -128,7 +145,7 @@ def _compiled_cached(config: LoopConfig, batch: int):
 
     mjx_fn = None
     if env is not None:
-        mjx_fn = jax.jit(functools.partial(_collect_mjx, env, act, controller.init, filt, batch, config.horizon))
+        mjx_fn = jax.jit(functools.partial(_collect_mjx, env, act, controller.init, filt, batch, key.horizon))
     return Compiled(jax.jit(act), controller.init, jax.jit(filter_raw), mjx_fn, env)
 
 

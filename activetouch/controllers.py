@@ -1,14 +1,17 @@
 """Controllers: what chooses the actions of an episode. One interface; the loop's methods are the
 keys of `CONTROLLERS` (plus "td3", which trains through activetouch.baselines.td3).
 
-    controller = make_controller(config, task)     # config: a resolved LoopConfig
+    controller = make_controller(config, task)     # config: a resolved LoopConfig (or collect.CollectorKey)
     carry = controller.init(batch)                 # the controllers' memory, one row per env
     action, carry = controller.act(params, belief, obs_input, carry_row, key)   # ONE env: vmap it
 
 obs_input: `ObsInput(tip f32[3] m world, t i32[] env step, obs f32[13] raw observation)`;
 action f32[3]: the fingertip target delta (m) before the robot's own clip (its safety box).
 A new controller (a planner, a policy) is one factory `f(config, task) -> Controller` added to
-`CONTROLLERS`; every collector, the evaluation and the CLI then take it.
+`CONTROLLERS`; every collector, the evaluation and the CLI then take it. Collectors build it from
+`activetouch.collect.CollectorKey` (method, plan, warm_start, ...), the cache key of their compiled
+code: a controller that reads another LoopConfig field fails there with an AttributeError until
+that field is added to the key.
 """
 
 from __future__ import annotations

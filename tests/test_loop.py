@@ -204,6 +204,24 @@ def test_env_overrides_set_the_task_config_and_name_the_bad_field():
             apply_overrides(dataclasses.replace(TINY, task="mass"), [bad])
 
 
+@pytest.mark.fast
+def test_collectors_share_compiled_code_exactly_when_what_it_reads_is_equal(tiny):
+    """The compiled pieces are keyed on CollectorKey: runs differing only in fields the collector
+    does not read share them; a change to the plan, warm start, method or a task field does not."""
+    from activetouch.collect import _compiled
+
+    config = tiny[0]
+    same = dataclasses.replace(config, steps=999, seed=7, eval_every=5, eval_episodes=9, buffer_episodes=99,
+                               train=dataclasses.replace(config.train, steps_per_epoch=11), checkpoint_keep=5)
+    assert _compiled(same, 3) is _compiled(config, 3)
+    for other in (dataclasses.replace(config, plan=config.plan.replace(num_candidates=4)),
+                  dataclasses.replace(config, warm_start=not config.warm_start),
+                  dataclasses.replace(config, method="random"),
+                  dataclasses.replace(config, env=(("friction", 0.9),))):
+        assert _compiled(other, 3) is not _compiled(config, 3)
+    assert _compiled(config, 2) is not _compiled(config, 3)
+
+
 def test_mjx_epoch_is_one_compiled_scan(tiny):
     """The MJX collector is a single jitted function whose time loop is one lax.scan of length T
     (traced only here; the slow test below runs it)."""
