@@ -1,0 +1,73 @@
+"""Compare two methods' final evaluations seed by seed, and pooled over the seeds.
+
+    python experiments/compare_finals.py \
+        --a experiments/results/ablate/height_mpc_cem3_seed?_avx.json \
+        --b experiments/results/ablate/height_random_seed?_avx.json
+
+Each file is one run's final evaluation: an `experiments/ablate.py` output line or a sweep's
+`final.json` (keys seed, mae, mae_se, contact_rate). Runs are paired by seed (each seed's 100
+final episodes have the same properties for every method). Prints a markdown table: per seed, how
+far A lies below B in standard errors, (B - A) / sqrt(se_A^2 + se_B^2), and the ratio to
+--hand's MAE when given; then the mean over the seeds of B - A with its standard error
+sqrt(sum of se^2) / n, which pools the 100 x n episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+
+def load_by_seed(paths: list[str]) -> dict[int, dict]:
+    """{seed: run} from final-evaluation JSON files; a one-line error on a repeated seed."""
+    runs = {}
+    for path in paths:
+        with open(path) as f:
+            run = json.load(f)
+        if run["seed"] in runs:
+            raise SystemExit(f"compare_finals: seed {run['seed']} appears twice ({path})")
+        if not all(math.isfinite(run[k]) for k in ("mae", "mae_se")):
+            raise SystemExit(f"compare_finals: non-finite mae or mae_se in {path}")
+        runs[run["seed"]] = run
+    return runs
+
+
+def gap_in_se(a: dict, b: dict) -> float:
+    """How far a's MAE lies below b's, in standard errors of the difference."""
+    return (b["mae"] - a["mae"]) / math.hypot(a["mae_se"], b["mae_se"])
+
+
+def table(a: dict[int, dict], b: dict[int, dict], hand: dict[int, dict]) -> str:
+    seeds = sorted(a)
+    missing = [s for s in seeds if s not in b or (hand and s not in hand)]
+    if missing:
+        raise SystemExit(f"compare_finals: seeds {missing} of --a have no run in --b or --hand")
+    rows = ["| seed | A: MAE +- SE | B: MAE +- SE | A below B | A / hand | contact A / B |",
+            "|---|---|---|---|---|---|"]
+    for s in seeds:
+        ratio = f"{a[s]['mae'] / hand[s]['mae']:.1f}" if hand else ""
+        rows.append(f"| {s} | {a[s]['mae']:.4f} +- {a[s]['mae_se']:.4f} | {b[s]['mae']:.4f} +- {b[s]['mae_se']:.4f} "
+                    f"| {gap_in_se(a[s], b[s]):+.1f} SE | {ratio} "
+                    f"| {a[s]['contact_rate']:.0%} / {b[s]['contact_rate']:.0%} |")
+    n = len(seeds)
+    diff = sum(b[s]["mae"] - a[s]["mae"] for s in seeds) / n
+    se = math.sqrt(sum(a[s]["mae_se"] ** 2 + b[s]["mae_se"] ** 2 for s in seeds)) / n
+    mean_a = sum(a[s]["mae"] for s in seeds) / n
+    mean_b = sum(b[s]["mae"] for s in seeds) / n
+    rows.append(f"\nmean over {n} seeds: A {mean_a:.4f}, B {mean_b:.4f}; B - A = {diff:.4f} +- {se:.4f} "
+                f"({diff / se:+.1f} SE)")
+    return "\n".join(rows)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--a", nargs="+", required=True, help="final-evaluation JSON files of method A")
+    p.add_argument("--b", nargs="+", required=True, help="those of method B, the same seeds")
+    p.add_argument("--hand", nargs="*", default=[], help="optional: the hand policy's, for the ratio")
+    args = p.parse_args()
+    print(table(load_by_seed(args.a), load_by_seed(args.b), load_by_seed(args.hand) if args.hand else {}))
+
+
+if __name__ == "__main__":
+    main()
