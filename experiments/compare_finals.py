@@ -18,6 +18,8 @@ import argparse
 import json
 import math
 
+from activetouch.demo import gap_in_se
+
 
 def load_by_seed(paths: list[str]) -> dict[int, dict]:
     """{seed: run} from final-evaluation JSON files; a one-line error on a repeated seed."""
@@ -31,11 +33,6 @@ def load_by_seed(paths: list[str]) -> dict[int, dict]:
             raise SystemExit(f"compare_finals: non-finite mae or mae_se in {path}")
         runs[run["seed"]] = run
     return runs
-
-
-def gap_in_se(a: dict, b: dict) -> float:
-    """How far a's MAE lies below b's, in standard errors of the difference."""
-    return (b["mae"] - a["mae"]) / math.hypot(a["mae_se"], b["mae_se"])
 
 
 def table(a: dict[int, dict], b: dict[int, dict], hand: dict[int, dict]) -> str:
