@@ -54,7 +54,8 @@ def final_evaluation(run, episodes: int, return_episodes: bool = False):
     """MAE (physical units) of `run`'s current estimator and controller on `episodes` episodes drawn
     from a key that depends only on the seed (the same properties for every method): a dict with
     mae, mae_std, mae_se (standard error of the mean), contact_rate, final_sigma,
-    eval_nan_episodes, episodes; with return_episodes, also the collected `collect.Episodes`."""
+    eval_nan_episodes, episodes; with return_episodes, (summary, the collected `collect.Episodes`,
+    the per-episode dict of `metrics.evaluate_episodes`: estimate, truth, finite, ...)."""
     import jax
 
     from activetouch.collect import Collector
@@ -66,14 +67,14 @@ def final_evaluation(run, episodes: int, return_episodes: bool = False):
         with jax.default_matmul_precision(config.matmul_precision):
             key = jax.random.fold_in(jax.random.key(config.seed + 2_000_003), 0)
             collected = collector(run.state.params, key)
-            row, _, _ = evaluate_episodes(run.state.params, collected)
+            row, per_episode, _ = evaluate_episodes(run.state.params, collected)
     finally:
         collector.close()
     ok = episodes - row["eval_nan_episodes"]
     se = row["mae_std"] / ok ** 0.5 if ok > 1 else float("nan")
     summary = {"mae": row["mae"], "mae_std": row["mae_std"], "mae_se": se, "contact_rate": row["contact_rate"],
                "final_sigma": row["final_sigma"], "eval_nan_episodes": row["eval_nan_episodes"], "episodes": episodes}
-    return (summary, collected) if return_episodes else summary
+    return (summary, collected, per_episode) if return_episodes else summary
 
 
 def main(seed: int = 0, out_dir: str = "runs/demo", final_episodes: int = 100,

@@ -18,6 +18,12 @@ PAPER_TASKS = ("height", "mass", "toppling")  # the paper's three properties: th
 CPU_TASKS = PAPER_TASKS + ("friction", "com")  # and two beyond the paper (envs_mjx/tasks/friction.py, com.py)
 METHODS = tuple(CONTROLLERS)
 CPU_STEPS = 48_000  # env steps per sweep run: 60 iterations of 16 episodes x 50 steps (the issue allows <= 50k)
+# Truncated-BPTT window (TrainConfig.seq_len) per task; 10 env steps elsewhere, a fifth of a
+# 50-step episode. Toppling's episodes are 160 steps and the object tips 30-90 steps before the
+# end: with 10, the hand policy's estimator found h* at the tipping and drifted back towards the
+# range's middle by the last step (0.0190 m at 48k env steps, seed 0); with 40 it keeps it
+# (README "Toppling").
+SEQ_LEN = {"toppling": 40}
 DEMO_STEPS = 16_000  # env steps per demo run (20 iterations), so that mpc and random fit in 10 minutes
 
 
@@ -53,7 +59,7 @@ def cpu_config(task: str = "height", method: str = "mpc", seed: int = 0, steps: 
         model=ModelConfig(latent_dim=16, hidden_dim=32, n_layers=2, zero_property_input=True, obs_std_floor=0.05),
         # 400 gradient steps per iteration (the paper gives no number): at 16k env steps they took
         # the planner from 0.0367 to 0.0317 m on height seed 0 (README "Learning on the CPU").
-        train=TrainConfig(batch_size=32, seq_len=10, refresh_chunk=320, steps_per_epoch=400,
+        train=TrainConfig(batch_size=32, seq_len=SEQ_LEN.get(task, 10), refresh_chunk=320, steps_per_epoch=400,
                           # alpha 0.01 (the paper gives no value): the observation term weighs less
                           # against the property NLL; every variant that beat the default used it
                           # (README "Learning on the CPU", the variants table).

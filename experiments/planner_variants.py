@@ -28,7 +28,6 @@ import numpy as np
 from activetouch.demo import final_evaluation
 from activetouch.loop import Run
 from activetouch.loop_config import apply_overrides
-from activetouch.metrics import evaluate_episodes
 
 
 def evaluate(run: Run, overrides: list[str], episodes: int) -> tuple[dict, np.ndarray]:
@@ -36,11 +35,10 @@ def evaluate(run: Run, overrides: list[str], episodes: int) -> tuple[dict, np.nd
     run.config = apply_overrides(base, overrides)
     try:
         t0 = time.perf_counter()
-        summary, collected = final_evaluation(run, episodes, return_episodes=True)
+        summary, collected, per_episode = final_evaluation(run, episodes, return_episodes=True)
         wall = time.perf_counter() - t0
     finally:
         run.config = base
-    _, per_episode, _ = evaluate_episodes(run.state.params, collected)  # the filter's estimates after the last step
     err = np.where(per_episode["finite"], np.abs(per_episode["estimate"] - per_episode["truth"]), np.nan)
     hit = None if collected.informative is None else np.asarray(collected.informative, bool)
     split = {f"mae_{name}": float(np.nanmean(err[mask])) if mask is not None and mask.any() else None

@@ -284,11 +284,13 @@ def test_demo_final_evaluation_uses_the_same_episodes_for_every_method(tmp_path)
         run = Run.create(dataclasses.replace(TINY, method=method), str(tmp_path / method))
         out[method] = final_evaluation(run, 5, return_episodes=True)
         run.close()
-    (s_hand, ep_hand), (s_rnd, ep_rnd) = out["hand"], out["random"]
+    (s_hand, ep_hand, per_hand), (s_rnd, ep_rnd, _) = out["hand"], out["random"]
     assert ep_hand.prop.shape == (5,) and s_hand["episodes"] == 5 and s_hand["eval_nan_episodes"] == 0
     np.testing.assert_array_equal(ep_hand.prop, ep_rnd.prop)
     assert not np.allclose(ep_hand.actions, ep_rnd.actions)  # different controllers did run
     np.testing.assert_allclose(s_rnd["mae_se"], s_rnd["mae_std"] / np.sqrt(5))
+    np.testing.assert_array_equal(per_hand["truth"], ep_hand.prop)  # the per-episode rows of these episodes
+    np.testing.assert_allclose(np.mean(np.abs(per_hand["estimate"] - per_hand["truth"])), s_hand["mae"], rtol=1e-6)
 
 
 def test_toppling_episodes_keep_the_drawn_object_and_the_render_uses_it(tmp_path):
