@@ -19,10 +19,9 @@ CPU_TASKS = PAPER_TASKS + ("friction", "com")  # and two beyond the paper (envs_
 METHODS = tuple(CONTROLLERS)
 CPU_STEPS = 48_000  # env steps per sweep run: 60 iterations of 16 episodes x 50 steps (the issue allows <= 50k)
 # Truncated-BPTT window (TrainConfig.seq_len) per task; 10 env steps elsewhere, a fifth of a
-# 50-step episode. Toppling's episodes are 160 steps and the object tips 30-90 steps before the
-# end: with 10, the hand policy's estimator found h* at the tipping and drifted back towards the
-# range's middle by the last step (0.0190 m at 48k env steps, seed 0); with 40 it keeps it
-# (README "Toppling").
+# 50-step episode. Toppling's episodes are 160 steps and the object tips long before the end:
+# with 10, the hand policy's estimator found h* there and drifted back towards the range's middle
+# by the last step (0.0190 m on the 100 final episodes, seed 0); with 40, 0.0018 m (README "Toppling").
 SEQ_LEN = {"toppling": 40}
 DEMO_STEPS = 16_000  # env steps per demo run (20 iterations), so that mpc and random fit in 10 minutes
 
