@@ -13,7 +13,6 @@ stay O(1) for the learned observation model.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from dataclasses import dataclass, field
 from typing import Callable, NamedTuple
@@ -131,10 +130,7 @@ def _compiled_cached(key: CollectorKey, batch: int):
         task = env.task
     else:
         env = None
-        from envs_mjx.tasks.base import get_task_class
-
-        task_cls = get_task_class(key.task)
-        task = task_cls(dataclasses.replace(task_cls.default_config(), **dict(key.env)))
+        task = envs_mjx.make_task(key.task, **dict(key.env))
     controller = make_controller(key, task)
     act = jax.vmap(controller.act, in_axes=(None, 0, ObsInput(0, None, 0), 0, 0))
     filt = jax.vmap(F.filter_step, in_axes=(None, 0, 0, 0))

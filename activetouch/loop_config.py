@@ -119,6 +119,7 @@ class LoopConfig:
 
     def task_config(self):
         """The task's default config with env_overrides() applied and validated (one-line ValueError)."""
+        from envs_mjx.registry import make_task
         from envs_mjx.tasks.base import get_task_class
 
         default = get_task_class(self.task).default_config()
@@ -129,12 +130,10 @@ class LoopConfig:
             if name not in names:
                 raise ValueError(f"LoopConfig.env: the {self.task} task's config has no field {name!r} "
                                  f"(it has: {', '.join(sorted(names - {'episode_steps'}))})")
-        config = dataclasses.replace(default, **self.env_overrides())
         try:
-            config.validate()
-        except TypeError as e:  # e.g. a tuple of the wrong length
+            return make_task(self.task, **self.env_overrides()).config
+        except ValueError as e:  # e.g. a tuple of the wrong length
             raise ValueError(f"LoopConfig.env: {e}") from e
-        return config
 
     def resolved(self) -> "LoopConfig":
         """model.property_low/high set to the task's range (from ModelConfig's defaults 0 and 1; any

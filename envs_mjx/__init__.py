@@ -10,14 +10,14 @@ The MJX-backed names load lazily (importing mujoco.mjx costs seconds and prints 
 
 from envs_mjx.demo import demo_rollout
 from envs_mjx.gym import register as register_gym
-from envs_mjx.registry import BACKENDS, make
+from envs_mjx.registry import BACKENDS, make, make_task
 from envs_mjx.robot import RobotConfig
 from envs_mjx.tasks.base import TASKS, Task, TaskConfig, register_task, task_names
 
 _LAZY = {"MjxEnv": "envs_mjx.mjx_env", "State": "envs_mjx.mjx_env", "CBatchEnv": "envs_mjx.c_env"}
 
 __all__ = ["BACKENDS", "CBatchEnv", "MjxEnv", "RobotConfig", "State", "TASKS", "Task",
-           "TaskConfig", "demo_rollout", "make", "register_gym", "register_task", "task_names"]
+           "TaskConfig", "demo_rollout", "make", "make_task", "register_gym", "register_task", "task_names"]
 
 
 def __getattr__(name):
