@@ -123,15 +123,23 @@ class Compiled(NamedTuple):
 def _compiled_cached(key: CollectorKey, batch: int):
     """The jitted pieces of a collector, shared by every Run with the same key (compile once). The
     controller reads key.method, key.plan and key.warm_start (activetouch.controllers)."""
+    env, task = _env_and_task(key)
+    return _compile(env, make_controller(key, task), batch, key.horizon)
+
+
+def _env_and_task(key: CollectorKey):
+    """(MjxEnv or None for the C backend, the Task) of a collector key."""
     import envs_mjx
 
     if key.backend == "mjx":
         env = envs_mjx.make(key.task, backend="mjx", **dict(key.env))
-        task = env.task
-    else:
-        env = None
-        task = envs_mjx.make_task(key.task, **dict(key.env))
-    controller = make_controller(key, task)
+        return env, env.task
+    return None, envs_mjx.make_task(key.task, **dict(key.env))
+
+
+def _compile(env, controller, batch: int, T: int) -> Compiled:
+    """The jitted pieces of a collector of `batch` envs (env: an MjxEnv, or None for the C backend)
+    acting with `controller` for T steps."""
     act = jax.vmap(controller.act, in_axes=(None, 0, ObsInput(0, None, 0), 0, 0))
     filt = jax.vmap(F.filter_step, in_axes=(None, 0, 0, 0))
     def filter_raw(p, b, a, o, rest):
@@ -141,7 +149,7 @@ def _compiled_cached(key: CollectorKey, batch: int):
 
     mjx_fn = None
     if env is not None:
-        mjx_fn = jax.jit(functools.partial(_collect_mjx, env, act, controller.init, filt, batch, key.horizon))
+        mjx_fn = jax.jit(functools.partial(_collect_mjx, env, act, controller.init, filt, batch, T))
     return Compiled(jax.jit(act), controller.init, jax.jit(filter_raw), mjx_fn, env)
 
 
@@ -176,15 +184,20 @@ def _collect_mjx(env, act, init, filt, B: int, T: int, params, k_reset, k_act, r
 
 
 class Collector:
-    """Runs `batch` episodes with the config's controller (C env: owns a CBatchEnv; the jitted
-    pieces come from `_compiled` and are shared)."""
+    """Runs `batch` episodes with the config's controller, or with `controller` when one is given
+    (any activetouch.controllers.Controller, e.g. a trained TD3 policy: baselines/td3_controller.py).
+    C env: owns a CBatchEnv. The config's own controller's jitted pieces come from `_compiled` and
+    are shared; a given controller's are compiled for this collector."""
 
-    def __init__(self, config: LoopConfig, batch: int, rest_obs):
+    def __init__(self, config: LoopConfig, batch: int, rest_obs, controller=None):
         import envs_mjx
 
         self.config, self.batch, self.T = config, batch, config.horizon
         self.rest = jnp.asarray(rest_obs, jnp.float32)
-        self._compiled = _compiled(config, batch)
+        if controller is None:
+            self._compiled = _compiled(config, batch)
+        else:
+            self._compiled = _compile(_env_and_task(CollectorKey.of(config))[0], controller, batch, config.horizon)
         if config.backend == "c":
             self.env = envs_mjx.make(config.task, backend="c", batch=batch, nthread=min(config.nthread, batch),
                                      **config.env_overrides())

@@ -11,7 +11,8 @@ A new controller (a planner, a policy) is one factory `f(config, task) -> Contro
 `CONTROLLERS`; every collector, the evaluation and the CLI then take it. Collectors build it from
 `activetouch.collect.CollectorKey` (method, plan, warm_start, ...), the cache key of their compiled
 code: a controller that reads another LoopConfig field fails there with an AttributeError until
-that field is added to the key.
+that field is added to the key. A controller with weights of its own (TD3's policy:
+activetouch.baselines.td3_controller) is given to `collect.Collector(..., controller=c)` instead.
 """
 
 from __future__ import annotations

@@ -10,9 +10,13 @@ import numpy as np
 import pytest
 
 from activetouch import controllers
+from activetouch.baselines.td3_controller import td3_controller
+from activetouch.collect import Collector, rest_observation
 from activetouch.controllers import Controller, ObsInput
 from activetouch.loop import Run
+from activetouch.models import init_params
 from tests.test_loop import TINY
+from tests.test_td3 import _toy_agent
 
 
 def still_controller(config, task) -> Controller:
@@ -80,3 +84,24 @@ def test_random_waypoint_speeds_are_drawn_per_target_within_the_limits():
     assert speeds.std() > 0.005  # spread over the interval, not one value
     expected = np.clip(np.asarray(carries[:, :3]) - np.asarray(tip), -speeds[:, None], speeds[:, None])
     np.testing.assert_allclose(actions, expected, atol=1e-6)
+
+
+def test_a_collector_acts_with_a_given_controller():
+    """Collector(..., controller=c) records c's actions (after the robot's safety box) and filters
+    with the given params; TD3's controller runs through it on the C backend."""
+    config = TINY.resolved()
+    params, rest = init_params(jax.random.key(0), config.model), rest_observation(config)
+    push = Controller(lambda batch: jnp.zeros((batch, 0), jnp.float32),
+                      lambda p, belief, obs_input, carry, key: (jnp.asarray([0.004, 0.0, 0.0], jnp.float32), carry))
+    collector = Collector(config, 2, rest, controller=push)
+    episodes = collector(params, jax.random.key(2))
+    collector.close()
+    # x, y as commanded; z is the safety box's: the tip starts at its top (0.2 m) and drifts above it
+    np.testing.assert_allclose(episodes.actions[..., :2], np.broadcast_to([0.004, 0.0], (2, config.horizon, 2)),
+                               atol=1e-6)
+    agent, state = _toy_agent(episode_steps=config.horizon)
+    collector = Collector(config, 2, rest, controller=td3_controller(agent, state))
+    episodes = collector(params, jax.random.key(2))
+    collector.close()
+    assert episodes.finite.all() and episodes.actions.shape == (2, config.horizon, 3)
+    assert np.abs(episodes.actions).max() > 1e-4

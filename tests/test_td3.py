@@ -215,3 +215,35 @@ def test_nonfinite_observations_are_counted_and_kept_out_of_learning():
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(state.buffer.data) if x.dtype == jnp.float32)
     assert bool(jnp.all(jnp.isfinite(state.obs_stats.mean))) and bool(jnp.all(jnp.isfinite(state.obs_stats.m2)))
 
+
+
+# -- TD3's policy as a controller of the loop's collectors ------------------------------------------
+def _toy_agent(episode_steps: int):
+    agent = TD3(ToyEnv(ToyConfig(episode_steps=episode_steps)),
+                TOY_TD3.replace(hidden=(16, 16), history_len=4, buffer_capacity=100, num_envs=2))
+    return agent, agent.init(jax.random.key(0))
+
+
+@pytest.mark.fast
+def test_td3_controller_moves_as_the_policy_does_in_its_own_env():
+    """The controller keeps the same observation window as AugmentedEnv (filled with the first
+    observation at t = 0, newest last) and commands the motion part of the policy's action."""
+    from activetouch.baselines.td3_controller import td3_controller
+    from activetouch.controllers import ObsInput
+
+    agent, state = _toy_agent(episode_steps=6)
+    controller = td3_controller(agent, state)
+    act = jax.vmap(controller.act, in_axes=(None, None, ObsInput(0, None, 0), 0, 0))
+    envs = jax.vmap(agent.aug.reset)(jax.random.split(jax.random.key(1), 2))
+    window = controller.init(2)
+    moved = 0.0
+    for t in range(6):
+        action = agent.policy(state, envs)
+        got, window = act(None, None, ObsInput(envs.env.tip_pos, jnp.int32(t), envs.env.obs), window,
+                          jax.random.split(jax.random.key(t), 2))
+        np.testing.assert_allclose(got, agent.aug.motion_m(action), rtol=1e-5, atol=1e-7)
+        np.testing.assert_array_equal(window, envs.history)
+        envs, _ = jax.vmap(agent.aug.step)(envs, action)
+        moved += float(jnp.abs(got).sum())
+    assert moved > 1e-3  # an untrained actor still moves, so the comparison above has content
+
