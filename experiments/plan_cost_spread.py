@@ -3,9 +3,10 @@
     python experiments/plan_cost_spread.py RUN_DIR [--episodes 4] [--steps 0 10 20 40 80 120] [--seed 77]
 
 RUN_DIR's final model and planner (its config, method mpc) collect `--episodes` fresh episodes;
-at each listed step the planner is called again on the stored belief and fingertip, and the costs
-of its K candidates (the sum over the horizon of log sigma of the property, normalised units,
-in nats) are summarised: min, median, max. One JSON line per (episode, step), with the true
+at each listed step the planner is called again on the stored belief and fingertip (without the
+warm start's previous plan among its candidates), and the costs of its K candidates (the sum
+over the horizon of log sigma of the property, normalised units, in nats) are summarised: min,
+median, max. One JSON line per (episode, step), with the true
 property and the belief's mean and sigma (the task's units), the fingertip height (m) and, on
 toppling, whether the object has tipped by then (tilt over 20 deg).
 Candidates whose costs lie within a small fraction of a nat are chosen among by the simulated
