@@ -11,6 +11,11 @@ from envs_mjx.tasks.base import get_task_class, task_names
 BACKENDS = ("mjx", "c")
 
 
+def _tuples(overrides: dict) -> dict:
+    """The overrides with lists (e.g. from JSON) as tuples, as the frozen configs hold them."""
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
+
+
 def make_task(name: str, **overrides):
     """The task `name` with these fields of its config overridden, validated before anything compiles.
 
@@ -24,8 +29,7 @@ def make_task(name: str, **overrides):
     if unknown:
         raise ValueError(f"unknown task field(s) {unknown} for task {name!r}")
     try:
-        return task_cls(dataclasses.replace(base_cfg, **{k: tuple(v) if isinstance(v, list) else v
-                                                         for k, v in overrides.items()}))  # validates
+        return task_cls(dataclasses.replace(base_cfg, **_tuples(overrides)))  # the constructor validates
     except TypeError as e:  # e.g. wrong tuple length in a comparison
         raise ValueError(f"bad override for task {name!r}: {e}") from e
 
@@ -52,8 +56,7 @@ def make(name: str, backend: str = "mjx", *, batch: int = 1, nthread: int | None
                          f"task {sorted(task_fields)}, robot {sorted(robot_fields)}")
     task = make_task(name, **{k: v for k, v in overrides.items() if k in task_fields})
     try:
-        robot_cfg = RobotConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                   for k, v in overrides.items() if k in robot_fields})
+        robot_cfg = RobotConfig(**_tuples({k: v for k, v in overrides.items() if k in robot_fields}))
         robot_cfg.validate()
     except TypeError as e:
         raise ValueError(f"bad override for task {name!r}: {e}") from e

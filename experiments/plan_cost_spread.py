@@ -8,7 +8,7 @@ warm start's previous plan among its candidates), and the costs of its K candida
 over the horizon of log sigma of the property, normalised units, in nats) are summarised: min,
 median, max. One JSON line per (episode, step), with the true
 property and the belief's mean and sigma (the task's units), the fingertip height (m) and, on
-toppling, whether the object has tipped by then (tilt over 20 deg).
+toppling, whether the object has tipped by then (the tilt of its informative contact, 20 deg).
 Candidates whose costs lie within a small fraction of a nat are chosen among by the simulated
 worlds' noise: the model predicts no motion to tell more than another.
 """
@@ -45,11 +45,11 @@ def main() -> None:
     episodes = collector(params, jax.random.key(args.seed))
     model = collector.world.model
     collector.close()
-    tilt = None
+    tipped_at = None
     if config.task == "toppling":
-        from envs_mjx.tasks.toppling import object_tilt_rad
+        from envs_mjx.tasks.toppling import TIPPED_TILT_DEG, object_tilt_rad
 
-        tilt = np.asarray(object_tilt_rad(model, episodes.qpos))  # [B, T+1] rad
+        tipped_at = np.asarray(object_tilt_rad(model, episodes.qpos)) > np.radians(TIPPED_TILT_DEG)  # [B, T+1]
     run.close()
     costs_of = jax.jit(lambda belief, key, tip: plan(params, belief, key, config.plan, tip_position=tip)[1].costs)
     for e in range(args.episodes):
@@ -58,7 +58,7 @@ def main() -> None:
             costs = np.asarray(costs_of(belief, jax.random.key(t), jnp.asarray(episodes.tip[e, t])))
             finite = costs[np.isfinite(costs)]
             mean, sigma = F.property_mean_std(params, belief)
-            tipped = {} if tilt is None else {"tipped": bool(tilt[e, t] > np.radians(20.0))}
+            tipped = {} if tipped_at is None else {"tipped": bool(tipped_at[e, t])}
             print(json.dumps({"episode": e, "step": t, "property": round(float(episodes.prop[e]), 4),
                               "belief_mean": round(float(mean), 4), "belief_sigma": round(float(sigma), 4),
                               "tip_z_m": round(float(episodes.tip[e, t, 2]), 3),

@@ -12,9 +12,11 @@ import pytest
 
 from activetouch.baselines import TD3, TD3Config, evaluation_row, run_td3, run_td3_seeds
 from activetouch.baselines.augmented_env import AugmentedEnv
+from activetouch.baselines.td3_controller import td3_controller
 from activetouch.ring_buffer import ring_add_batch, ring_init, ring_sample
 from activetouch.baselines.running_stats import stats_init, stats_normalise, stats_update
 from activetouch.baselines.toy_task import ToyConfig, ToyEnv
+from activetouch.controllers import ObsInput
 
 # The synthetic task and TD3 settings the learning test uses (CPU-sized; see LEARN_* below).
 TOY = ToyConfig()  # 10 steps; the tip starts 2 cm above the tallest block
@@ -216,7 +218,6 @@ def test_nonfinite_observations_are_counted_and_kept_out_of_learning():
     assert bool(jnp.all(jnp.isfinite(state.obs_stats.mean))) and bool(jnp.all(jnp.isfinite(state.obs_stats.m2)))
 
 
-
 # -- TD3's policy as a controller of the loop's collectors ------------------------------------------
 def _toy_agent(episode_steps: int):
     agent = TD3(ToyEnv(ToyConfig(episode_steps=episode_steps)),
@@ -228,9 +229,6 @@ def _toy_agent(episode_steps: int):
 def test_td3_controller_moves_as_the_policy_does_in_its_own_env():
     """The controller keeps the same observation window as AugmentedEnv (filled with the first
     observation at t = 0, newest last) and commands the motion part of the policy's action."""
-    from activetouch.baselines.td3_controller import td3_controller
-    from activetouch.controllers import ObsInput
-
     agent, state = _toy_agent(episode_steps=6)
     controller = td3_controller(agent, state)
     act = jax.vmap(controller.act, in_axes=(None, None, ObsInput(0, None, 0), 0, 0))
@@ -246,4 +244,3 @@ def test_td3_controller_moves_as_the_policy_does_in_its_own_env():
         envs, _ = jax.vmap(agent.aug.step)(envs, action)
         moved += float(jnp.abs(got).sum())
     assert moved > 1e-3  # an untrained actor still moves, so the comparison above has content
-

@@ -98,16 +98,24 @@ class AugmentedEnv:
         return -0.5 * z ** 2 - jnp.log(sigma_n / self.sigma_min)
 
     # -- dynamics -------------------------------------------------------------------------------
+    def first_window(self, obs: jax.Array) -> jax.Array:
+        """f32[H, D]: the observation window at reset, filled with the first observation f32[D]."""
+        return jnp.broadcast_to(obs, (self.history_len, obs.shape[-1]))
+
+    @staticmethod
+    def shift_in(history: jax.Array, obs: jax.Array) -> jax.Array:
+        """f32[..., H, D]: the window with obs f32[..., D] appended as the newest, the oldest dropped."""
+        return jnp.concatenate([history[..., 1:, :], obs[..., None, :]], axis=-2)
+
     def reset(self, key: jax.Array) -> AugState:
         s = self.env.reset(key)
-        return AugState(env=s, history=jnp.broadcast_to(s.obs, (self.history_len, s.obs.shape[-1])))
+        return AugState(env=s, history=self.first_window(s.obs))
 
     def step(self, state: AugState, action: jax.Array) -> tuple[AugState, jax.Array]:
         """One env step with action f32[5]; returns (next AugState, reward f32[])."""
         reward = self.reward_of(action, state.env.prop)
         s = self.env.step(state.env, self.motion_m(action))
-        history = jnp.concatenate([state.history[1:], s.obs[None]], axis=0)
-        return AugState(env=s, history=history), reward
+        return AugState(env=s, history=self.shift_in(state.history, s.obs)), reward
 
     def time_fraction(self, t: jax.Array) -> jax.Array:
         return t.astype(jnp.float32) / self.spec.episode_steps

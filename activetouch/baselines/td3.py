@@ -195,7 +195,7 @@ class TD3:
     def _critic_loss(self, critic, s: TD3State, batch: dict, key: jax.Array):
         c = self.config
         feats = self._features(s.obs_stats, batch["history"], batch["t"])
-        next_history = jnp.concatenate([batch["history"][:, 1:], batch["next_obs"][:, None]], axis=1)
+        next_history = self.aug.shift_in(batch["history"], batch["next_obs"])
         next_feats = self._features(s.obs_stats, next_history, batch["t"] + 1)
         noise = jnp.clip(c.policy_noise * jax.random.normal(key, batch["action"].shape), -c.noise_clip, c.noise_clip)
         next_action = jnp.clip(actor_apply(s.target_actor, next_feats) + noise, -1.0, 1.0)
@@ -241,9 +241,14 @@ class TD3:
         return s, jnp.zeros((self.config.updates_per_iteration, 4), jnp.float32)
 
     # -- acting -------------------------------------------------------------------------------------
+    def action(self, s: TD3State, history: jax.Array, t: jax.Array) -> jax.Array:
+        """Deterministic action f32[..., 5] of the current actor on raw observation windows
+        f32[..., H, D] at env steps t i32[...]."""
+        return actor_apply(s.actor, self._features(s.obs_stats, history, t))
+
     def policy(self, s: TD3State, envs: AugState) -> jax.Array:
         """Deterministic actions f32[B, 5] of the current actor for batched envs."""
-        return actor_apply(s.actor, self._features(s.obs_stats, envs.history, envs.env.t))
+        return self.action(s, envs.history, envs.env.t)
 
     def _iteration(self, s: TD3State, _) -> tuple[TD3State, dict]:
         c = self.config

@@ -15,20 +15,15 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from activetouch.baselines.networks import actor_apply
 from activetouch.controllers import Controller
 
 
 def td3_controller(agent, state) -> Controller:
     """The deterministic policy of `state` (a TD3State, unbatched) of `agent` (a TD3) as a Controller."""
-    aug, c = agent.aug, agent.config
-    shape = (aug.history_len, aug.spec.obs_dim)
+    aug = agent.aug
 
     def act(params, belief, obs_input, window, key):
-        window = jnp.where(obs_input.t == 0, jnp.broadcast_to(obs_input.obs, shape),
-                           jnp.concatenate([window[1:], obs_input.obs[None]], axis=0))
-        features = aug.features(state.obs_stats, window, aug.time_fraction(obs_input.t), c.obs_std_floor,
-                                c.obs_clip)
-        return aug.motion_m(actor_apply(state.actor, features)), window
+        window = jnp.where(obs_input.t == 0, aug.first_window(obs_input.obs), aug.shift_in(window, obs_input.obs))
+        return aug.motion_m(agent.action(state, window, obs_input.t)), window
 
-    return Controller(lambda batch: jnp.zeros((batch,) + shape, jnp.float32), act)
+    return Controller(lambda batch: jnp.zeros((batch, aug.history_len, aug.spec.obs_dim), jnp.float32), act)

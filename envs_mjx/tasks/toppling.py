@@ -46,6 +46,7 @@ from envs_mjx.tasks.base import (FINGER_RADIUS_M, TABLE_GEOM, TABLE_TOP_Z, Task,
 UPRIGHT_BODY, FOOT_BODY = "lobject", "lobject_foot_body"
 UPRIGHT_GEOM, FOOT_GEOM = "lobject_upright", "lobject_foot"
 FREE_JOINT = "lobject_free"
+TIPPED_TILT_DEG = 20.0  # the object counts as tipped above this tilt (informative contact)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -301,11 +302,11 @@ class TopplingTask(Task):
         return (self.tap_waypoint(t) - tip_pos).astype(jnp.float32)
 
     def informative_contact(self, model, tip, qpos, prop, episode_params):
-        """The finger made the object tip (tilt above 20 deg), or pushed it (it moved over 1 mm
+        """The finger made the object tip (tilt above TIPPED_TILT_DEG), or pushed it (it moved over 1 mm
         in an env step) with the fingertip centre both below and above the threshold h* = prop
         (tip f[B, T+1, 3] m, qpos f[B, T+1, nq])."""
         q = np.asarray(qpos)
-        tipped = (np.asarray(object_tilt_rad(model, q)) > np.radians(20.0)).any(axis=1)
+        tipped = (np.asarray(object_tilt_rad(model, q)) > np.radians(TIPPED_TILT_DEG)).any(axis=1)
         xy = q[..., joint_qpos_slice(model, FREE_JOINT)][..., :2]
         moved = np.linalg.norm(np.diff(xy, axis=1), axis=-1) > 1e-3  # [B, T]: step t -> t+1
         height = np.asarray(tip)[:, 1:, 2] - TABLE_TOP_Z  # the tip during that step's end
