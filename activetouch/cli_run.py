@@ -50,14 +50,19 @@ def add_eval_parser(sub) -> None:
 def add_plot_parser(sub) -> None:
     p = sub.add_parser("plot", help="figures from run directories",
                        description="MAE vs env steps per task with a band over seeds (OUT), and the newest "
-                                   "evaluation episode of the first DIR: belief over time (OUT stem + _episode.png) "
-                                   "and MuJoCo frames (+ _frames.png/.gif) where OpenGL is available.")
+                                   "evaluation episode of the first DIR (of every DIR, side by side, with "
+                                   "--compare-episodes): belief over time and fingertip path (OUT stem + "
+                                   "_episode.png), and the first DIR's MuJoCo frames (+ _frames.png/.gif) where "
+                                   "OpenGL is available.")
     p.add_argument("dirs", nargs="+", help="run directories")
     p.add_argument("--out", required=True, help="output PNG of the MAE curves")
     p.add_argument("--metrics", default="mae,contact_rate,final_sigma",
                    help="comma-separated rows of the curves figure (default: %(default)s; those no run "
                         "reports are left out)")
     p.add_argument("--no-render", action="store_true", help="skip the MuJoCo frames")
+    p.add_argument("--compare-episodes", action="store_true",
+                   help="the episode figure shows the newest evaluation episode of every DIR, side by side")
+    p.add_argument("--episode", type=int, default=0, help="which episode of those files (default 0)")
 
 
 def _fail(message: str) -> int:
@@ -183,18 +188,23 @@ def _plot(args) -> int:
     unknown = [m for m in metrics if m not in plots.METRIC_LABELS]
     if unknown or not metrics:
         return _fail(f"--metrics {args.metrics!r}: valid names are {', '.join(plots.METRIC_LABELS)}")
+    if args.episode < 0:
+        return _fail(f"--episode must be >= 0, got {args.episode}")
     print(f"wrote {plots.plot_mae_curves(args.dirs, args.out, metrics)}")
     stem = os.path.splitext(args.out)[0]
     try:
-        npz = plots.latest_episode_file(args.dirs[0])
+        npzs = [plots.latest_episode_file(d) for d in (args.dirs if args.compare_episodes else args.dirs[:1])]
     except FileNotFoundError as e:
         print(f"no episode figure: {e}")
         return 0
-    print(f"wrote {plots.plot_episode_belief(npz, stem + '_episode.png')}")
+    try:
+        print(f"wrote {plots.plot_episode_belief(npzs, stem + '_episode.png', episode=args.episode)}")
+    except ValueError as e:
+        return _fail(str(e))
     if not args.no_render:
         from activetouch.render import render_episode_strip
 
-        print(render_episode_strip(npz, stem + "_frames.png"))
+        print(render_episode_strip(npzs[0], stem + "_frames.png", episode=args.episode))
     return 0
 
 

@@ -112,7 +112,8 @@ def main(seed: int = 0, out_dir: str = "runs/demo", final_episodes: int = 100,
     plots.plot_mae_curves([os.path.join(out_dir, m) for m in results], fig_curve, ("mae", "contact_rate"))
     fig_episode = os.path.join(out_dir, "episode_belief.png")
     npz = plots.latest_episode_file(os.path.join(out_dir, "mpc"))
-    plots.plot_episode_belief(npz, fig_episode)
+    plots.plot_episode_belief([npz, plots.latest_episode_file(os.path.join(out_dir, "random"))], fig_episode,
+                              labels=["mpc", "random + estimator"])
     print(f"wrote {fig_curve} and {fig_episode}")
     from activetouch.render import render_episode_strip
 

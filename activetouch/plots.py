@@ -1,6 +1,7 @@
 """Figures (matplotlib, PNG): MAE (and the behaviour metrics: informative-contact rate, final
-sigma) vs env steps with a band over seeds (paper Fig. 3) and one
-evaluation episode's property belief, mean +- sigma over time against the truth (Figs. 4-5)."""
+sigma) vs env steps with a band over seeds (paper Fig. 3) and evaluation episodes side by side:
+the property belief, mean +- sigma over time against the truth (Figs. 4-5), and the fingertip's
+path."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import glob
 import json
 import os
 from collections import defaultdict
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -103,28 +105,45 @@ def latest_episode_file(run_dir: str) -> str:
     return files[-1]
 
 
-def plot_episode_belief(npz_path: str, out_png: str, episode: int = 0) -> str:
-    """Property belief mean +- sigma (physical units) over the episode's steps, with the truth,
-    and the fingertip height (m) below it."""
+def plot_episode_belief(npz_paths: str | Sequence[str], out_png: str, episode: int = 0,
+                        labels: Sequence[str] | None = None) -> str:
+    """One evaluation episode per file, side by side (one column each): the property belief's
+    mean +- sigma (physical units) over the steps with the truth, and the fingertip's x, y, z (m)
+    below it. `labels` name the columns (default: each file's run directory)."""
+    paths = [npz_paths] if isinstance(npz_paths, str) else list(npz_paths)
+    labels = list(labels) if labels is not None else [_run_name(p) for p in paths]
+    if len(labels) != len(paths):
+        raise ValueError(f"labels: {len(labels)} names for {len(paths)} episode files")
     plt = _pyplot()
-    d = np.load(npz_path)
-    mean, std, truth = d["property_mean"][episode], d["property_std"][episode], float(d["truth"][episode])
-    tip = d["tip"][episode]
-    t = np.arange(mean.shape[0])
-    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(6, 5), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
-    ax.plot(t, mean, color="C0", label="estimate (mean)")
-    ax.fill_between(t, mean - std, mean + std, color="C0", alpha=0.25, label="+- sigma")
-    ax.axhline(truth, color="k", ls="--", label=f"truth {truth:.4g}")
-    ax.set_ylabel("property (physical units)")
-    ax.set_title(f"{d['task']}: one evaluation episode at {int(d['env_steps'])} env steps")
-    ax.legend(loc="best", fontsize=8)
-    ax.grid(alpha=0.3)
-    ax2.plot(t, tip[:, 2], color="C1")
-    ax2.set_ylabel("fingertip z (m)")
-    ax2.set_xlabel("env step")
-    ax2.grid(alpha=0.3)
+    fig, axes = plt.subplots(2, len(paths), figsize=(6 * len(paths), 5), sharex="col", squeeze=False,
+                             gridspec_kw={"height_ratios": [2, 1]})
+    for col, (path, label) in enumerate(zip(paths, labels)):
+        d = np.load(path)
+        if not 0 <= episode < d["truth"].shape[0]:
+            raise ValueError(f"episode {episode}: {path} holds {d['truth'].shape[0]} episodes")
+        mean, std, truth = d["property_mean"][episode], d["property_std"][episode], float(d["truth"][episode])
+        t = np.arange(mean.shape[0])
+        ax, ax2 = axes[0, col], axes[1, col]
+        ax.plot(t, mean, color="C0", label="estimate (mean)")
+        ax.fill_between(t, mean - std, mean + std, color="C0", alpha=0.25, label="+- sigma")
+        ax.axhline(truth, color="k", ls="--", label=f"truth {truth:.4g}")
+        ax.set_ylabel("property (physical units)")
+        ax.set_title(f"{label}: {d['task']}, episode {episode} at {int(d['env_steps'])} env steps", fontsize=9)
+        ax.legend(loc="best", fontsize=8)
+        ax.grid(alpha=0.3)
+        for axis, name in enumerate("xyz"):
+            ax2.plot(t, d["tip"][episode][:, axis], color=f"C{axis + 1}", label=f"tip {name}")
+        ax2.set_ylabel("fingertip (m)")
+        ax2.set_xlabel("env step")
+        ax2.legend(loc="best", fontsize=8)
+        ax2.grid(alpha=0.3)
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(out_png)), exist_ok=True)
     fig.savefig(out_png, dpi=120)
     plt.close(fig)
     return out_png
+
+
+def _run_name(npz_path: str) -> str:
+    """run_dir/episodes/eval_*.npz -> run_dir, as given."""
+    return os.path.dirname(os.path.dirname(npz_path)) or "."

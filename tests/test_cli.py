@@ -96,6 +96,14 @@ def test_train_resume_eval_plot(tmp_path, capsys):
         cli.main(["plot", out, "--out", str(tmp_path / "fig.png"), "--no-render"])
     assert e.value.code == 0
     assert (tmp_path / "fig.png").exists() and (tmp_path / "fig_episode.png").exists()
+    with pytest.raises(SystemExit) as e:
+        cli.main(["plot", out, out, "--out", str(tmp_path / "two.png"), "--no-render", "--compare-episodes"])
+    assert e.value.code == 0 and (tmp_path / "two_episode.png").exists()
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        cli.main(["plot", out, "--out", str(tmp_path / "bad.png"), "--no-render", "--episode", "99"])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code == 2 and len(err.splitlines()) == 1 and "episode 99" in err
 
 
 @pytest.mark.fast

@@ -48,6 +48,11 @@ def test_figures_are_written_as_png(tmp_path):
              task="height", env_steps=100)
     npz = plots.latest_episode_file(a)
     ep = plots.plot_episode_belief(npz, str(tmp_path / "episode.png"))
-    for path in (out, both, ep):
+    two = plots.plot_episode_belief([npz, npz], str(tmp_path / "two.png"), episode=1, labels=["mpc", "random"])
+    for path in (out, both, ep, two):
         with open(path, "rb") as f:
             assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="episode 2: .* holds 2 episodes"):
+        plots.plot_episode_belief(npz, str(tmp_path / "x.png"), episode=2)
+    with pytest.raises(ValueError, match="labels: 1 names for 2"):
+        plots.plot_episode_belief([npz, npz], str(tmp_path / "x.png"), labels=["mpc"])

@@ -1,6 +1,7 @@
 """Task `com`: the overrides match MuJoCo's own constants; the push force at which the box tips
-tracks M g (a - d) / h and every box of the range tips, in both backends (MJX in
-`make test-slow`); random episodes stay physical; bad configs are one-line errors."""
+tracks M g (a - d) / h and every box of the range tips, in both backends (MJX: about 80 s of
+tracing and compilation on a 2-core CPU); random episodes stay physical; bad configs are
+one-line errors."""
 
 import copy
 
@@ -59,7 +60,6 @@ def test_c_hand_push_peaks_at_the_tipping_force():
     _assert_peak_force_tracks_tipping(np.max(fx, axis=0), env.task.config.tip_force_n(env.prop), tilt[-1])
 
 
-@pytest.mark.slow  # about 3 min of MJX compilation on a 2-core CPU
 def test_mjx_hand_push_peaks_at_the_tipping_force():
     env = registry.make("com", backend="mjx")
     m = env.world.model

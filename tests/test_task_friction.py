@@ -1,6 +1,6 @@
 """Task `friction`: a steady push's force over the weight tracks the friction coefficient, in
-both backends (MJX in `make test-slow`); random episodes stay physical; bad configs are one-line
-errors."""
+both backends (MJX: about 80 s of tracing and compilation on a 2-core CPU); random episodes
+stay physical; bad configs are one-line errors."""
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +41,6 @@ def test_c_steady_push_force_over_weight_tracks_the_coefficient():
     _assert_force_tracks_friction(fx[PUSH_FROM:].mean(axis=0), env.prop, 1.0)
 
 
-@pytest.mark.slow  # about 3 min of MJX compilation on a 2-core CPU
 def test_mjx_steady_push_force_over_weight_tracks_the_coefficient():
     env = registry.make("friction", backend="mjx")
 
