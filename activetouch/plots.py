@@ -118,21 +118,23 @@ def plot_episode_belief(npz_paths: str | Sequence[str], out_png: str, episode: i
     fig, axes = plt.subplots(2, len(paths), figsize=(6 * len(paths), 5), sharex="col", squeeze=False,
                              gridspec_kw={"height_ratios": [2, 1]})
     for col, (path, label) in enumerate(zip(paths, labels)):
-        d = np.load(path)
-        if not 0 <= episode < d["truth"].shape[0]:
-            raise ValueError(f"episode {episode}: {path} holds {d['truth'].shape[0]} episodes")
-        mean, std, truth = d["property_mean"][episode], d["property_std"][episode], float(d["truth"][episode])
+        with np.load(path) as d:  # each array read once
+            truths, task, env_steps = d["truth"], str(d["task"]), int(d["env_steps"])
+            if not 0 <= episode < truths.shape[0]:
+                raise ValueError(f"episode {episode}: {path} holds {truths.shape[0]} episodes")
+            mean, std, tip = d["property_mean"][episode], d["property_std"][episode], d["tip"][episode]
+        truth = float(truths[episode])
         t = np.arange(mean.shape[0])
         ax, ax2 = axes[0, col], axes[1, col]
         ax.plot(t, mean, color="C0", label="estimate (mean)")
         ax.fill_between(t, mean - std, mean + std, color="C0", alpha=0.25, label="+- sigma")
         ax.axhline(truth, color="k", ls="--", label=f"truth {truth:.4g}")
         ax.set_ylabel("property (physical units)")
-        ax.set_title(f"{label}: {d['task']}, episode {episode} at {int(d['env_steps'])} env steps", fontsize=9)
+        ax.set_title(f"{label}: {task}, episode {episode} at {env_steps} env steps", fontsize=9)
         ax.legend(loc="best", fontsize=8)
         ax.grid(alpha=0.3)
         for axis, name in enumerate("xyz"):
-            ax2.plot(t, d["tip"][episode][:, axis], color=f"C{axis + 1}", label=f"tip {name}")
+            ax2.plot(t, tip[:, axis], color=f"C{axis + 1}", label=f"tip {name}")
         ax2.set_ylabel("fingertip (m)")
         ax2.set_xlabel("env step")
         ax2.legend(loc="best", fontsize=8)
