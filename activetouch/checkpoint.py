@@ -28,9 +28,15 @@ import orbax.checkpoint as ocp
 
 
 def cpu_sharding() -> jax.sharding.Sharding:
-    """A replicated sharding on the first CPU device (a one-device mesh)."""
-    mesh = jax.sharding.Mesh(jax.devices("cpu")[:1], ("cpu",))
-    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    """The first CPU device. A single-device sharding, like `default_sharding` on a CPU-only
+    machine, so that a run, its resume and its evaluation compile the same programs (jit keys
+    its cache on the arguments' shardings)."""
+    return jax.sharding.SingleDeviceSharding(jax.devices("cpu")[0])
+
+
+def default_sharding() -> jax.sharding.Sharding:
+    """The default device, where this process puts new arrays (e.g. the GPU it trains on)."""
+    return jax.numpy.zeros(()).sharding
 
 
 class RunCheckpointer:

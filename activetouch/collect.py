@@ -226,11 +226,14 @@ class Collector:
         env, B, T = self.env, self.batch, self.T
         obs_raw = env.reset(k_reset)
         nq = env.world.model.nq
-        belief = _batch_prior(params, B)
+        # The prior and the act's carry on the weights' device from the first step, as the filter's
+        # and the act's outputs are from the second: one compiled act and filter, not two.
+        on_weights = functools.partial(jax.device_put, device=jax.tree.leaves(params)[0].sharding)
+        belief = on_weights(_batch_prior(params, B))
         obs, actions, means, covs = [], [], [belief.mean], [belief.cov]
         tips, qpos = [env.tip_pos.copy()], [env.state[:, 1:1 + nq].copy()]
         keys = jax.random.split(k_act, T)
-        memory = self._compiled.init(B)
+        memory = on_weights(self._compiled.init(B))
         for t in range(T):
             seen = ObsInput(jnp.asarray(env.tip_pos, jnp.float32), jnp.int32(t), jnp.asarray(obs_raw, jnp.float32))
             a, memory = self._compiled.act(params, belief, seen, memory, jax.random.split(keys[t], B))

@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from activetouch.checkpoint import RunCheckpointer, default_sharding
 from activetouch.collect import Collector, Episodes, rest_observation
 from activetouch.controllers import make_controller
 from activetouch.data import Dataset, empty_buffer, refresh_beliefs, write_episodes
@@ -72,8 +73,6 @@ class Run:
         self.state, self.buffer, self.counters = state, buffer, counters
         self.rest_obs = np.asarray(rest_obs, np.float32)
         os.makedirs(out_dir, exist_ok=True)
-        from activetouch.checkpoint import RunCheckpointer
-
         self.ckpt = RunCheckpointer(os.path.join(out_dir, "checkpoints"), max_to_keep=config.checkpoint_keep)
         self._collector = None
         self._eval_collector = None
@@ -86,7 +85,10 @@ class Run:
         config = config.resolved()
         params = init_params(jax.random.fold_in(jax.random.key(config.seed), -1 % 2**31), config.model)
         state = init_train_state(params, config.train)
-        return Run(config, out_dir, state, empty_buffer(config), Counters(), rest_observation(config))
+        # Committed to the default device, as a resumed run's restored arrays are: a run and its
+        # resume then compile the same programs (and hit the same compilation-cache entries).
+        state, buffer = jax.device_put((state, empty_buffer(config)), default_sharding())
+        return Run(config, out_dir, state, buffer, Counters(), rest_observation(config))
 
     @staticmethod
     def resume(out_dir: str, sharding=None) -> "Run":
@@ -94,8 +96,7 @@ class Run:
         the GPU that trains on; restoring to the CPU would silently train on the CPU)."""
         from activetouch.checkpoint import restore_run
 
-        if sharding is None:
-            sharding = jnp.zeros(()).sharding  # where this process puts new arrays
+        sharding = default_sharding() if sharding is None else sharding
         config, state, buffer, meta = restore_run(os.path.join(out_dir, "checkpoints"), sharding=sharding)
         run = Run(config, out_dir, state, buffer, Counters(**meta["counters"]), np.asarray(meta["rest_obs"]))
         run._truncate_metrics()
