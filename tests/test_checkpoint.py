@@ -13,10 +13,17 @@ from activetouch.checkpoint import cpu_sharding, restore_run
 from activetouch.evaluate import evaluate_checkpoint, format_report
 from activetouch.loop import Run
 from activetouch.metrics import comparable
+from activetouch.train import train_epoch
 from tests.test_loop import TINY
 
 # 3 iterations of 3 episodes x 10 steps; an evaluation every 30 env steps (after each iteration).
 CONFIG = dataclasses.replace(TINY, steps=90, eval_at_start=False)
+
+
+def _programs(run):
+    """How many programs jit holds for the run's act and for train_epoch (its cache is keyed on the
+    arguments' shapes AND placements: a restored array placed unlike a fresh one compiles anew)."""
+    return run.collector._compiled.act._cache_size(), train_epoch._cache_size()
 
 
 def _rows(path):
@@ -32,6 +39,7 @@ def test_resume_after_a_stop_between_iterations_gives_identical_metrics(tmp_path
 
     part = Run.create(CONFIG, str(tmp_path / "part"))
     part.train(progress=False, stop_after=1)  # "killed" after iteration 1's checkpoint
+    programs = _programs(part)
     part.close()
     assert len(_rows(tmp_path / "part")) == 1
     # A row written after the last checkpoint (a kill between the metrics write and the save) is dropped.
@@ -41,6 +49,7 @@ def test_resume_after_a_stop_between_iterations_gives_identical_metrics(tmp_path
     assert resumed.counters.iteration == 1 and resumed.counters.env_steps == 30
     resumed.train(progress=False)
     resumed_params = jax.tree.map(np.asarray, resumed.state.params.state)
+    assert _programs(resumed) == programs  # the resume compiled nothing new
     resumed.close()
 
     a, b = _rows(tmp_path / "full"), _rows(tmp_path / "part")
