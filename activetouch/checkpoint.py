@@ -29,8 +29,8 @@ import orbax.checkpoint as ocp
 
 def cpu_sharding() -> jax.sharding.Sharding:
     """The first CPU device. A single-device sharding, like `default_sharding` on a CPU-only
-    machine, so that a run, its resume and its evaluation compile the same programs (jit keys
-    its cache on the arguments' shardings)."""
+    machine, so that an evaluation's programs have the same HLO as the run's (jit keys its cache
+    on the arguments' shardings; the persistent compilation cache, on the HLO)."""
     return jax.sharding.SingleDeviceSharding(jax.devices("cpu")[0])
 
 

@@ -21,9 +21,10 @@ CONFIG = dataclasses.replace(TINY, steps=90, eval_at_start=False)
 
 
 def _programs(run):
-    """How many programs jit holds for the run's act and for train_epoch (its cache is keyed on the
+    """How many call signatures jit holds for the run's act, its filter and train_epoch (keyed on the
     arguments' shapes AND placements: a restored array placed unlike a fresh one compiles anew)."""
-    return run.collector._compiled.act._cache_size(), train_epoch._cache_size()
+    compiled = run.collector._compiled
+    return compiled.act._cache_size(), compiled.filter._cache_size(), train_epoch._cache_size()
 
 
 def _rows(path):
