@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from activetouch.checkpoint import RunCheckpointer, default_sharding
+from activetouch.checkpoint import RunCheckpointer, default_sharding, restore_run
 from activetouch.collect import Collector, Episodes, rest_observation
 from activetouch.controllers import make_controller
 from activetouch.data import Dataset, empty_buffer, refresh_beliefs, write_episodes
@@ -94,8 +94,6 @@ class Run:
     def resume(out_dir: str, sharding=None) -> "Run":
         """Continues the run in out_dir; arrays go to `sharding` (default: the default device, e.g.
         the GPU that trains on; restoring to the CPU would silently train on the CPU)."""
-        from activetouch.checkpoint import restore_run
-
         sharding = default_sharding() if sharding is None else sharding
         config, state, buffer, meta = restore_run(os.path.join(out_dir, "checkpoints"), sharding=sharding)
         run = Run(config, out_dir, state, buffer, Counters(**meta["counters"]), np.asarray(meta["rest_obs"]))
