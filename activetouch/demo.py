@@ -51,7 +51,8 @@ def _final_line(finals: dict) -> str:
 
 
 def final_evaluation(run, episodes: int, return_episodes: bool = False):
-    """MAE (physical units) of `run`'s current estimator and controller on `episodes` episodes drawn
+    """MAE (physical units) of `run`'s current estimator and its evaluations' controller
+    (LoopConfig.evaluation_config) on `episodes` episodes drawn
     from a key that depends only on the seed (the same properties for every method): a dict with
     mae, mae_std, mae_se (standard error of the mean), contact_rate, final_sigma,
     eval_nan_episodes, episodes; with return_episodes, (summary, the collected `collect.Episodes`,
@@ -62,7 +63,7 @@ def final_evaluation(run, episodes: int, return_episodes: bool = False):
     from activetouch.metrics import evaluate_episodes
 
     config = run.config
-    collector = Collector(config, episodes, run.rest_obs)
+    collector = Collector(config.evaluation_config(), episodes, run.rest_obs)
     try:
         with jax.default_matmul_precision(config.matmul_precision):
             key = jax.random.fold_in(jax.random.key(config.seed + 2_000_003), 0)

@@ -153,10 +153,11 @@ class Run:
     @property
     def eval_collector(self) -> Collector:
         if self._eval_collector is None:
-            if self.config.eval_episodes == self.config.batch:
+            config = self.config.evaluation_config()
+            if self.config.eval_episodes == self.config.batch and config == self.config:
                 self._eval_collector = self.collector
             else:
-                self._eval_collector = Collector(self.config, self.config.eval_episodes, self.rest_obs)
+                self._eval_collector = Collector(config, self.config.eval_episodes, self.rest_obs)
         return self._eval_collector
 
     def iteration_key(self, i: int):

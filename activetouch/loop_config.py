@@ -56,6 +56,11 @@ class LoopConfig:
     # states the planner avoids and learns where its information claims are wrong (beyond the
     # paper; 0 = the paper). Evaluations always use the planner alone.
     explore_episodes: int = 0
+    # mpc: CEM rounds (PlanConfig.cem_iterations) of the planner in the evaluations, periodic and
+    # final, while the training episodes keep plan.cem_iterations (beyond the paper, whose planner
+    # is the same everywhere; None = the paper). A better search exploits the model at test time;
+    # trained with CEM, the model saw narrower data and ended worse (README "Toppling").
+    eval_cem_iterations: int | None = None
     # jax.default_matmul_precision for everything the run compiles. "highest" = true float32
     # products: on a GPU "default" means TF32 (10-bit mantissa), with which the paper-size EKF's
     # training produced non-finite losses (38 of its first 200 steps on an H100); CPUs are float32 either way.
@@ -79,6 +84,11 @@ class LoopConfig:
         if not (isinstance(self.explore_episodes, int) and 0 <= self.explore_episodes < self.batch):
             raise ValueError(f"LoopConfig.explore_episodes must be an int in [0, batch={self.batch}), "
                              f"got {self.explore_episodes!r}")
+        if self.eval_cem_iterations is not None and not (
+                isinstance(self.eval_cem_iterations, int) and not isinstance(self.eval_cem_iterations, bool)
+                and self.eval_cem_iterations >= 0):
+            raise ValueError(f"LoopConfig.eval_cem_iterations must be None or an int >= 0, "
+                             f"got {self.eval_cem_iterations!r}")
         if self.method not in methods():
             raise ValueError(f"LoopConfig.method: unknown method {self.method!r}; valid: {', '.join(methods())}")
         if self.backend not in BACKENDS:
@@ -112,6 +122,13 @@ class LoopConfig:
     @property
     def iterations(self) -> int:
         return math.ceil(self.steps / self.steps_per_iteration)
+
+    def evaluation_config(self) -> "LoopConfig":
+        """The config of the evaluations' controller: this one, with plan.cem_iterations set to
+        eval_cem_iterations when that is set and the method is the planner."""
+        if self.eval_cem_iterations is None or self.method != "mpc":
+            return self
+        return dataclasses.replace(self, plan=self.plan.replace(cem_iterations=self.eval_cem_iterations))
 
     def env_overrides(self) -> dict:
         """The task-config fields this run changes: `env`, and episode_steps when set."""

@@ -5,7 +5,8 @@
         --b experiments/results/ablate/height_random_seed?_avx.json
 
 Each file is one run's final evaluation: an `experiments/ablate.py` output line or a sweep's
-`final.json` (keys seed, mae, mae_se, contact_rate). Runs are paired by seed (each seed's 100
+`final.json` (keys seed, mae, mae_se, contact_rate); FILE@N is line N (from 0) of a JSON-lines
+file, e.g. a row of `experiments/planner_variants.py`. Runs are paired by seed (each seed's 100
 final episodes have the same properties for every method). Prints a markdown table: per seed, how
 far A lies below B in standard errors, (B - A) / sqrt(se_A^2 + se_B^2), and the ratio to
 --hand's MAE when given; then the mean over the seeds of B - A with its standard error
@@ -21,12 +22,25 @@ import math
 from activetouch.demo import gap_in_se
 
 
+def load_row(path: str) -> dict:
+    """The JSON object in `path`, or line N of a JSON-lines file given as `path@N`."""
+    name, _, line = path.rpartition("@") if "@" in path else (path, "", "")
+    with open(name) as f:
+        if not line:
+            return json.load(f)
+        rows = [json.loads(text) for text in f if text.strip()]
+    if not line.isdigit() or int(line) >= len(rows):
+        raise SystemExit(f"compare_finals: {path}: {name} has lines 0-{len(rows) - 1}")
+    return rows[int(line)]
+
+
 def load_by_seed(paths: list[str]) -> dict[int, dict]:
     """{seed: run} from final-evaluation JSON files; a one-line error on a repeated seed."""
     runs = {}
     for path in paths:
-        with open(path) as f:
-            run = json.load(f)
+        run = load_row(path)
+        if "seed" not in run:
+            raise SystemExit(f"compare_finals: {path} has no seed")
         if run["seed"] in runs:
             raise SystemExit(f"compare_finals: seed {run['seed']} appears twice ({path})")
         if not all(math.isfinite(run[k]) for k in ("mae", "mae_se")):

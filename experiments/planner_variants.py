@@ -12,7 +12,7 @@ episodes of |error of the run's config| - |error of the variant|.
     python experiments/planner_variants.py runs/sweep/height/mpc/seed0 \
         --variant plan.num_candidates=256 --variant plan.horizon=30
 
-Prints one JSON line per row: the overrides, mae, mae_se, contact_rate, the MAE of the episodes
+Prints one JSON line per row: the task, the seed, the overrides, mae, mae_se, contact_rate, the MAE of the episodes
 with and without the informative contact (Task.informative_contact), final_sigma, the paired
 gain (physical units; > 0: the variant's estimates are better) and its standard error, wall s.
 """
@@ -69,7 +69,8 @@ def main(argv=None) -> None:
                 reference = err
             gain = reference - err
             ok = np.isfinite(gain)
-            print(json.dumps({"run": args.run_dir, "overrides": overrides,
+            print(json.dumps({"run": args.run_dir, "task": run.config.task, "seed": run.config.seed,
+                              "overrides": overrides,
                               **{k: row[k] for k in ("mae", "mae_se", "contact_rate", "mae_contact", "mae_no_contact",
                                                      "final_sigma", "eval_nan_episodes", "episodes", "wall_s")},
                               "paired_gain": float(gain[ok].mean()),

@@ -30,6 +30,9 @@ MOTIONS = {
     "waypoint": ("random", {}),
     "waypoint slow": ("random", dict(waypoint_min_speed_m=0.005)),
     "waypoint p 0.05": ("random", dict(waypoint_switch_prob=0.05)),
+    "waypoint slow p 0.05": ("random", dict(waypoint_min_speed_m=0.005, waypoint_switch_prob=0.05)),
+    "waypoint 1-2 cm": ("random", dict(waypoint_min_speed_m=0.01, action_limit_m=0.02)),
+    "waypoint 1-2 cm p 0.05": ("random", dict(waypoint_min_speed_m=0.01, action_limit_m=0.02, waypoint_switch_prob=0.05)),
 }
 
 

@@ -29,3 +29,17 @@ def test_gaps_and_pooled_difference(tmp_path):
     assert "B - A = 0.0025 +- 0.0035 (+0.7 SE)" in text
     with pytest.raises(SystemExit, match=r"seeds \[1\]"):
         compare_finals.table(a, {0: b[0]}, {})
+
+
+@pytest.mark.fast
+def test_a_row_of_a_json_lines_file(tmp_path):
+    """FILE@N reads line N of a JSON-lines file (planner_variants' rows); a row needs a seed."""
+    path = tmp_path / "variants.jsonl"
+    path.write_text("\n".join(json.dumps({"seed": 2, "mae": m, "mae_se": 0.001, "contact_rate": 0.5})
+                              for m in (0.01, 0.02)) + "\n")
+    assert compare_finals.load_by_seed([f"{path}@1"])[2]["mae"] == 0.02
+    with pytest.raises(SystemExit, match="lines 0-1"):
+        compare_finals.load_by_seed([f"{path}@2"])
+    (tmp_path / "old.jsonl").write_text(json.dumps({"mae": 0.01, "mae_se": 0.001}) + "\n")
+    with pytest.raises(SystemExit, match="has no seed"):
+        compare_finals.load_by_seed([f"{tmp_path / 'old.jsonl'}@0"])

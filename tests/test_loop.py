@@ -171,7 +171,8 @@ def test_overrides_parse_types_and_name_the_bad_field():
     for bad, field in [("batch", "malformed"), ("=3", "malformed"), ("bogus=1", "bogus"), ("model.nope=1", "model.nope"),
                        ("batch=x", "batch"), ("plan.horizon=0", "horizon"), ("plan.num_candidates=0", "num_candidates"),
                        ("steps=-1", "steps"), ("task=cube", "task"), ("model=3", "model"),
-                       ("buffer_episodes=2", "buffer_episodes=2 must hold")]:
+                       ("buffer_episodes=2", "buffer_episodes=2 must hold"),
+                       ("eval_cem_iterations=-1", "eval_cem_iterations"), ("eval_cem_iterations=x", "eval_cem_iterations")]:
         with pytest.raises(ValueError, match=field):
             apply_overrides(TINY, [bad])
     assert config_from_dict(LoopConfig, config_to_dict(c)) == c
@@ -272,6 +273,25 @@ def test_random_controller_accepts_a_cem_plan_config():
     seen = ObsInput(jnp.array([0.5, 0.0, 0.1]), 0, None)
     action, _ = controller.act(None, None, seen, carry, jax.random.key(0))
     assert action.shape == (3,) and bool(jnp.all(jnp.abs(action) <= config.plan.action_limit_m + 1e-6))
+
+
+def test_eval_cem_iterations_change_the_evaluations_planner_only(tmp_path):
+    """LoopConfig.eval_cem_iterations: the evaluations (periodic and final) plan with that many
+    CEM rounds, the training episodes with plan.cem_iterations; the baselines are untouched."""
+    from activetouch.demo import final_evaluation
+
+    config = apply_overrides(TINY, ["eval_cem_iterations=2"])
+    assert config.eval_cem_iterations == 2 and config.evaluation_config().plan.cem_iterations == 2
+    assert dataclasses.replace(config, method="random").evaluation_config().plan.cem_iterations == 0
+    assert TINY.evaluation_config() is TINY
+    run = Run.create(config, str(tmp_path / "cem"))
+    assert run.collector.config.plan.cem_iterations == 0 and run.eval_collector.config.plan.cem_iterations == 2
+    cem, ep_cem, _ = final_evaluation(run, 3, return_episodes=True)
+    run.config = TINY.resolved()  # the same model, evaluated with the training planner
+    _, ep_shooting, _ = final_evaluation(run, 3, return_episodes=True)
+    run.close()
+    np.testing.assert_array_equal(ep_cem.prop, ep_shooting.prop)
+    assert cem["eval_nan_episodes"] == 0 and not np.allclose(ep_cem.actions, ep_shooting.actions)
 
 
 def test_demo_final_evaluation_uses_the_same_episodes_for_every_method(tmp_path):
