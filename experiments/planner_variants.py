@@ -12,9 +12,10 @@ episodes of |error of the run's config| - |error of the variant|.
     python experiments/planner_variants.py runs/sweep/height/mpc/seed0 \
         --variant plan.num_candidates=256 --variant plan.horizon=30
 
-Prints one JSON line per row: the task, the seed, the overrides, mae, mae_se, contact_rate, the MAE of the episodes
-with and without the informative contact (Task.informative_contact), final_sigma, the paired
-gain (physical units; > 0: the variant's estimates are better) and its standard error, wall s.
+Prints one JSON line per row: the task, the seed, the overrides, mae, mae_se, contact_rate, the
+MAE of the episodes with and without the informative contact (Task.informative_contact),
+final_sigma, the paired gain (physical units; > 0: the variant's estimates are better) and its
+standard error, wall s. `experiments/compare_finals.py FILE@N` compares row N with other runs.
 """
 
 from __future__ import annotations
