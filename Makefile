@@ -43,8 +43,9 @@ test-slow: $(STAMP)
 TASKS ?= height mass toppling
 METHODS ?= mpc hand random
 SEEDS ?= 0 1 2
+JOBS ?= 1
 sweep: $(STAMP)
-	$(PY) -m activetouch.sweep --tasks $(TASKS) --methods $(METHODS) --seeds $(SEEDS)
+	$(PY) -m activetouch.sweep --tasks $(TASKS) --methods $(METHODS) --seeds $(SEEDS) --jobs $(JOBS)
 
 bench: $(STAMP)
 	@mkdir -p bench_results

@@ -9,15 +9,20 @@ and final.json (mae, mae_se, mae_std, episodes, contact_rate, final_sigma, env_s
 then OUT/summary.md (a table per task, the verdicts against random and the ratio to hand) and
 OUT/<task>_curves.png (MAE and informative-contact rate vs env steps, a band over seeds).
 Checkpoints and episodes go to RUNS/<task>/<method>/seed<k> (not committed). A combination with
-a final.json is skipped; an interrupted one resumes from its last checkpoint.
+a final.json is skipped; an interrupted one resumes from its last checkpoint. `--jobs N` runs N
+combinations at once, each in its own (spawned) process, for machines with cores to spare; a
+failed combination is reported, the others go on, and the command exits 1 after the summary.
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import json
+import multiprocessing
 import os
 import shutil
+import sys
 import time
 
 import numpy as np
@@ -153,6 +158,46 @@ def write_summary(out: str) -> list[str]:
     return written
 
 
+def _print_row(label: str, row: dict) -> None:
+    print(f"{label}: MAE {row['mae']:.4f} +- {row['mae_se']:.4f} (property units, {row['episodes']} episodes), "
+          f"contact rate {row['contact_rate']}, {row['wall_s']:.0f} s", flush=True)
+
+
+def run_combinations(combos, out: str, runs: str, final_episodes: int = 100, steps: int | None = None,
+                     jobs: int = 1, runner=None) -> list[str]:
+    """Runs every (task, method, seed) of `combos` not yet finished (`run_one`), one at a time or
+    in `jobs` worker processes; a failed combination is reported and the others go on. Returns the
+    failed ones' labels. `runner` (default `run_one`, same arguments) is for the tests."""
+    runner = run_one if runner is None else runner
+    label = lambda c: f"{c[0]} {c[1]} seed {c[2]}"  # noqa: E731
+    todo = []
+    for i, combo in enumerate(combos, 1):
+        done = os.path.exists(os.path.join(combination_dir(out, *combo), "final.json"))
+        print(f"[{i}/{len(combos)}] {label(combo)}{' (done, skipped)' if done else ''}", flush=True)
+        if not done:
+            todo.append(combo)
+    failed = []
+
+    def report(combo, result):
+        try:
+            _print_row(f"    {label(combo)}", result())
+        except Exception as e:  # noqa: BLE001  (reported; the other combinations go on)
+            print(f"    {label(combo)} FAILED: {type(e).__name__}: {e}", flush=True)
+            failed.append(label(combo))
+
+    if jobs == 1:
+        for combo in todo:
+            report(combo, lambda: runner(*combo, out, runs, final_episodes, steps))
+        return failed
+    # spawn, not fork: a forked child would inherit the parent's XLA threads and locks
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        futures = {pool.submit(runner, *combo, out, runs, final_episodes, steps, False): combo for combo in todo}
+        for future in concurrent.futures.as_completed(futures):
+            report(futures[future], future.result)
+    return failed
+
+
 def main(argv=None) -> int:
     from activetouch.presets import METHODS, PAPER_TASKS, cpu_config
 
@@ -164,26 +209,27 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=DEFAULT_OUT, help="results folder (default: %(default)s)")
     p.add_argument("--runs", default=DEFAULT_RUNS, help="checkpoints folder (default: %(default)s)")
     p.add_argument("--final-episodes", type=int, default=100)
+    p.add_argument("--jobs", type=int, default=1,
+                   help="combinations run at once, each in its own process (default: %(default)s)")
     args = p.parse_args(argv)
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
     for task in args.tasks:  # every config validated before anything compiles
         for method in args.methods:
             for seed in args.seeds:
                 cpu_config(task, method, seed, steps=args.steps)
     combos = [(t, m, s) for t in args.tasks for s in args.seeds for m in args.methods]
-    for i, (task, method, seed) in enumerate(combos, 1):
-        done = os.path.exists(os.path.join(combination_dir(args.out, task, method, seed), "final.json"))
-        print(f"[{i}/{len(combos)}] {task} {method} seed {seed}{' (done, skipped)' if done else ''}", flush=True)
-        row = run_one(task, method, seed, args.out, args.runs, args.final_episodes, args.steps)
-        print(f"    MAE {row['mae']:.4f} +- {row['mae_se']:.4f} (property units, {row['episodes']} episodes), contact rate "
-              f"{row['contact_rate']}, {row['wall_s']:.0f} s", flush=True)
+    failed = run_combinations(combos, args.out, args.runs, args.final_episodes, args.steps, args.jobs)
     for path in write_summary(args.out):
         print(f"wrote {path}")
+    if failed:
+        print(f"activetouch.sweep: {len(failed)} combination(s) failed: {', '.join(failed)}; "
+              "run the same command again to resume them", file=sys.stderr)
+        return 1
     return 0
 
 
 if __name__ == "__main__":
-    import sys
-
     try:
         raise SystemExit(main())
     except ValueError as e:  # a bad task, method or config: one line, nothing compiled

@@ -1,7 +1,9 @@
 """`make sweep` (activetouch/sweep.py): the summary's verdicts, skipping finished combinations,
-bad arguments refused before anything compiles."""
+running the others one at a time or in worker processes, bad arguments refused before anything
+compiles."""
 
 import json
+import os
 
 import pytest
 
@@ -36,8 +38,38 @@ def test_a_finished_combination_is_skipped(tmp_path):
 
 
 @pytest.mark.parametrize("argv,message", [(["--tasks", "cube"], "task 'cube'"),
-                                          (["--methods", "greedy"], "method 'greedy'")])
+                                          (["--methods", "greedy"], "method 'greedy'"),
+                                          (["--jobs", "0"], "--jobs must be >= 1, got 0")])
 @pytest.mark.fast
 def test_bad_arguments_fail_in_one_line_before_compiling(argv, message):
     with pytest.raises(ValueError, match=message):
         sweep.main(argv + ["--out", "/nonexistent/x"])
+
+
+def fake_run_one(task, method, seed, out, runs, final_episodes=100, steps=None, progress=True):
+    """Stands in for sweep.run_one in a worker process: writes the combination's final.json
+    (mae = seed / 100), or fails for seed 13."""
+    if seed == 13:
+        raise FloatingPointError("no finite MAE")
+    row = _final(task, method, seed, seed / 100, 0.001)
+    d = sweep.combination_dir(out, task, method, seed)
+    os.makedirs(d, exist_ok=True)
+    with open(os.path.join(d, "final.json"), "w") as f:
+        json.dump(dict(row, pid=os.getpid()), f)
+    return row
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+@pytest.mark.fast
+def test_jobs_run_every_unfinished_combination_and_report_a_failed_one(tmp_path, capsys, jobs):
+    out = str(tmp_path)
+    fake_run_one("height", "mpc", 0, out, "")  # finished before: skipped
+    combos = [("height", "mpc", 0), ("height", "random", 1), ("height", "hand", 2), ("mass", "mpc", 13)]
+    failed = sweep.run_combinations(combos, out, str(tmp_path / "runs"), jobs=jobs, runner=fake_run_one)
+    assert failed == ["mass mpc seed 13"]
+    text = capsys.readouterr().out
+    assert "height mpc seed 0 (done, skipped)" in text and "mass mpc seed 13 FAILED: FloatingPointError" in text
+    finals = {(r["task"], r["method"], r["seed"]): r for r in sweep._load_finals(out)}
+    assert sorted(finals) == sorted(combos[:3])
+    pids = {finals[c]["pid"] for c in combos[1:3]}
+    assert (os.getpid() not in pids) if jobs > 1 else (pids == {os.getpid()})
