@@ -39,6 +39,11 @@ def combination_dir(root: str, task: str, method: str, seed: int) -> str:
     return os.path.join(root, task, method, f"seed{seed}")
 
 
+def final_path(out: str, task: str, method: str, seed: int) -> str:
+    """OUT/<task>/<method>/seed<k>/final.json: a combination is finished once this file exists."""
+    return os.path.join(combination_dir(out, task, method, seed), "final.json")
+
+
 def run_one(task: str, method: str, seed: int, out: str, runs: str, final_episodes: int = 100,
             steps: int | None = None, progress: bool = True) -> dict:
     """Trains (or resumes) one combination and writes its final.json; returns its contents."""
@@ -47,9 +52,9 @@ def run_one(task: str, method: str, seed: int, out: str, runs: str, final_episod
     from activetouch.presets import cpu_config
 
     result_dir, run_dir = combination_dir(out, task, method, seed), combination_dir(runs, task, method, seed)
-    final_path = os.path.join(result_dir, "final.json")
-    if os.path.exists(final_path):
-        with open(final_path) as f:
+    final_json = final_path(out, task, method, seed)
+    if os.path.exists(final_json):
+        with open(final_json) as f:
             return json.load(f)
     config = cpu_config(task, method, seed, steps=steps)
     t0 = time.perf_counter()
@@ -76,9 +81,9 @@ def run_one(task: str, method: str, seed: int, out: str, runs: str, final_episod
     out_row = {"task": task, "method": method, "seed": seed, **{k: final[k] for k in FINAL_KEYS},
                "env_steps": run.counters.env_steps, "wall_s": round(train_wall + final_s, 1),
                "call_s": round(time.perf_counter() - t0, 1)}
-    with open(final_path + ".tmp", "w") as f:
+    with open(final_json + ".tmp", "w") as f:
         json.dump(out_row, f, indent=1)
-    os.replace(final_path + ".tmp", final_path)  # final.json appears only complete
+    os.replace(final_json + ".tmp", final_json)  # final.json appears only complete
     return out_row
 
 
@@ -172,7 +177,7 @@ def run_combinations(combos, out: str, runs: str, final_episodes: int = 100, ste
     label = lambda c: f"{c[0]} {c[1]} seed {c[2]}"  # noqa: E731
     todo = []
     for i, combo in enumerate(combos, 1):
-        done = os.path.exists(os.path.join(combination_dir(out, *combo), "final.json"))
+        done = os.path.exists(final_path(out, *combo))
         print(f"[{i}/{len(combos)}] {label(combo)}{' (done, skipped)' if done else ''}", flush=True)
         if not done:
             todo.append(combo)
