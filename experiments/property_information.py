@@ -7,7 +7,10 @@ tip position where the force peaks), and fits a linear least-squares regressor (
 from those summaries to the property, 5-fold cross-validated. The printed MAE / range (0.25 =
 always answering the middle of the range) is a lower bound on what the motion's data can teach
 the estimator: if a linear read-out of the forces already finds the property, the information is
-there; if it cannot, neither did the learned filter in our runs.
+there; if it cannot, neither did the learned filter in our runs. A second read-out is made for
+pushing (mass, friction): the median horizontal force over the steps where the finger pushes
+and moves (`sliding_force`, from the observations alone), which a steady slide sets to mu m g
+whatever the push's direction.
 
     python experiments/property_information.py --tasks mass friction --episodes 400
     python experiments/property_information.py --tasks mass --motions hand --config env.push_delta_m=0.05
@@ -48,6 +51,19 @@ def summaries(episodes) -> np.ndarray:
     return np.concatenate([x, x ** 2], 1)
 
 
+def sliding_force(episodes, min_force_n: float = 2.0, min_speed_m: float = 0.001, min_steps: int = 3) -> np.ndarray:
+    """f64[B, 3]: per episode, the median horizontal wrist force (N) over the steps where it
+    exceeds `min_force_n` while the tip moves more than `min_speed_m` per step horizontally (0
+    where fewer than `min_steps` such steps), its square, and whether there were enough steps."""
+    scale = np.asarray(OBS_SCALE[7:10], np.float64)
+    force = np.linalg.norm((np.sinh(episodes.obs[..., 7:10].astype(np.float64)) * scale)[..., :2], axis=-1)  # [B, T]
+    speed = np.linalg.norm(np.diff(episodes.tip[..., :2].astype(np.float64), axis=1), axis=-1)  # [B, T]
+    pushing = (force > min_force_n) & (speed > min_speed_m)
+    enough = pushing.sum(1) >= min_steps
+    median = np.array([np.median(f[p]) if ok else 0.0 for f, p, ok in zip(force, pushing, enough)])
+    return np.c_[median, median ** 2, enough]
+
+
 def cross_validated_mae(x: np.ndarray, y: np.ndarray, low: float, high: float, folds: int = 5) -> float:
     """Mean |prediction - y| of a linear least-squares fit, each fold predicted by the others,
     predictions clipped to [low, high]."""
@@ -72,8 +88,9 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     for task in args.tasks:  # bad overrides fail here, before anything is collected
         apply_overrides(cpu_config(task, "hand", args.seed), args.config)
-    print("| task | motion | informative contact | MAE / range, all episodes | MAE / range, informative ones |")
-    print("|---|---|---|---|---|")
+    print("| task | motion | informative contact | MAE / range, all episodes | MAE / range, informative ones "
+          "| sliding-force read-out (episodes with a push) |")
+    print("|---|---|---|---|---|---|")
     for task in args.tasks:
         for motion in args.motions:
             method, plan_changes = MOTIONS[motion]
@@ -86,8 +103,11 @@ def main(argv=None) -> None:
             rate = "-" if hit is None else f"{hit.mean():.2f}"
             inside = "-" if hit is None or hit.sum() < 20 else \
                 f"{cross_validated_mae(x[hit], y[hit], low, high) / width:.3f} ({hit.sum()})"
-            print(f"| {task} | {motion} | {rate} | {cross_validated_mae(x, y, low, high) / width:.3f} | {inside} |",
-                  flush=True)
+            slide = sliding_force(ep)[ok]
+            pushed = slide[:, 2] > 0
+            sliding = f"{cross_validated_mae(slide, y, low, high) / width:.3f} ({pushed.mean():.2f})"
+            print(f"| {task} | {motion} | {rate} | {cross_validated_mae(x, y, low, high) / width:.3f} | {inside} "
+                  f"| {sliding} |", flush=True)
 
 
 if __name__ == "__main__":

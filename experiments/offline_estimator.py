@@ -1,0 +1,82 @@
+"""How well the learned estimator reads the property from a fixed set of episodes of one motion.
+
+Collects `--train` episodes of a motion (no planner: the hand-engineered policy or random
+waypoints) under the task's CPU config and `--test` fresh ones, then trains the estimator on the
+first set alone, one epoch at a time (`steps_per_epoch` train steps, then a belief refresh: the
+loop's inner step without collecting), and after each epoch prints the filter's final-step MAE as
+a fraction of the property's range (0.25 = always answering the middle) on the held-out episodes
+and on the training ones, and the mean final sigma (normalised units; the prior's is 0.3). It
+separates "the data hold no property" (`property_information.py`) from "the estimator does not
+learn it" and from "it memorises the training episodes" (in-sample MAE falls, held-out does not).
+
+    python experiments/offline_estimator.py --task mass --motion random --epochs 10
+    python experiments/offline_estimator.py --task mass --motion random --config train.seq_len=49
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import numpy as np
+from random_reach import collect_episodes  # experiments/random_reach.py (this folder)
+
+from activetouch.data import make_dataset, replay_beliefs
+from activetouch.filter import property_mean_std
+from activetouch.loop_config import apply_overrides
+from activetouch.models import init_params
+from activetouch.presets import CPU_TASKS, cpu_config
+from activetouch.train import fit, init_train_state
+
+
+def final_errors(params, episodes) -> tuple[np.ndarray, np.ndarray]:
+    """|final property mean - truth| (physical units) f64[B] and the final sigma (normalised) f64[B]
+    of the filter with `params` replayed over `episodes` (collect.Episodes) from the prior."""
+    beliefs = replay_beliefs(params, episodes.obs, episodes.actions)
+    mean, std = property_mean_std(params, jax.tree.map(lambda x: x[:, -1], beliefs))
+    return np.abs(np.asarray(mean, np.float64) - episodes.prop), np.asarray(std, np.float64)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--task", default="mass", choices=CPU_TASKS)
+    p.add_argument("--motion", default="random", choices=("random", "hand"))
+    p.add_argument("--train", type=int, default=960, help="training episodes (960 = the sweep's 48,000 env steps)")
+    p.add_argument("--test", type=int, default=200, help="held-out episodes")
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field of the config, e.g. train.seq_len=49 (repeatable)")
+    args = p.parse_args(argv)
+    if min(args.train, args.test, args.epochs) < 1:
+        raise SystemExit("--train, --test and --epochs must be >= 1")
+    config = apply_overrides(cpu_config(args.task, args.motion, args.seed), args.config).resolved()
+    low, high = config.task_config().property_range
+    train = collect_episodes(args.task, args.motion, {}, args.train, args.seed, args.config)
+    test = collect_episodes(args.task, args.motion, {}, args.test, args.seed + 1000, args.config)
+    for name, ep in (("training", train), ("held-out", test)):
+        if not ep.finite.all():
+            raise SystemExit(f"{(~ep.finite).sum()} {name} episodes hold NaN/inf; not training on them")
+    params = init_params(jax.random.key(args.seed), config.model)
+    dataset = make_dataset(params, train.obs, train.actions, train.prop)
+    state = init_train_state(params, config.train)
+    key = jax.random.key(args.seed + 1)
+    print(f"{args.task}, {args.motion}: {args.train} training and {args.test} held-out episodes; "
+          f"{config.train.steps_per_epoch} train steps per epoch; MAE / range")
+    print("| epoch | held-out MAE | +- SE | training MAE | mean final sigma | loss | s |")
+    print("|---|---|---|---|---|---|---|")
+    start = time.time()
+    for epoch in range(1, args.epochs + 1):
+        key, k = jax.random.split(key)
+        state, dataset, history = fit(state, dataset, k, 1)
+        held_out, sigma = final_errors(state.params, test)
+        in_sample, _ = final_errors(state.params, train)
+        width = high - low
+        print(f"| {epoch} | {held_out.mean() / width:.3f} | {held_out.std() / np.sqrt(len(held_out)) / width:.3f} "
+              f"| {in_sample.mean() / width:.3f} | {sigma.mean():.3f} | {history[-1]['loss']:.2f} "
+              f"| {time.time() - start:.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
