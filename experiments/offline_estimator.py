@@ -8,9 +8,14 @@ a fraction of the property's range (0.25 = always answering the middle) on the h
 and on the training ones, and the mean final sigma (normalised units; the prior's is 0.3). It
 separates "the data hold no property" (`property_information.py`) from "the estimator does not
 learn it" and from "it memorises the training episodes" (in-sample MAE falls, held-out does not).
+With `--hand-episodes N`, N of the training episodes are the hand-engineered policy's instead
+(the held-out ones stay the motion's), and 100 held-out hand episodes are measured too: does a
+little informative data teach the estimator to read the motion's pushes, and does the motion's
+data let it learn the hand's?
 
     python experiments/offline_estimator.py --task mass --motion random --epochs 10
     python experiments/offline_estimator.py --task mass --motion random --config train.seq_len=49
+    python experiments/offline_estimator.py --task mass --motion random --hand-episodes 96
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import jax
 import numpy as np
 from random_reach import collect_episodes  # experiments/random_reach.py (this folder)
 
+from activetouch.collect import Episodes
 from activetouch.data import make_dataset, replay_beliefs
 from activetouch.filter import property_mean_std
 from activetouch.loop_config import apply_overrides
@@ -44,6 +50,7 @@ def main(argv=None) -> None:
     p.add_argument("--motion", default="random", choices=("random", "hand"))
     p.add_argument("--train", type=int, default=960, help="training episodes (960 = the sweep's 48,000 env steps)")
     p.add_argument("--test", type=int, default=200, help="held-out episodes")
+    p.add_argument("--hand-episodes", type=int, default=0, help="of the training episodes, the hand policy's")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--config", action="append", default=[], metavar="KEY=VALUE",
@@ -51,21 +58,30 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     if min(args.train, args.test, args.epochs) < 1:
         raise SystemExit("--train, --test and --epochs must be >= 1")
+    if not 0 <= args.hand_episodes < args.train:
+        raise SystemExit(f"--hand-episodes must lie in [0, --train), got {args.hand_episodes}")
     config = apply_overrides(cpu_config(args.task, args.motion, args.seed), args.config).resolved()
     low, high = config.task_config().property_range
-    train = collect_episodes(args.task, args.motion, {}, args.train, args.seed, args.config)
+    train = collect_episodes(args.task, args.motion, {}, args.train - args.hand_episodes, args.seed, args.config)
     test = collect_episodes(args.task, args.motion, {}, args.test, args.seed + 1000, args.config)
-    for name, ep in (("training", train), ("held-out", test)):
+    sets = {"training": train, "held-out": test}
+    if args.hand_episodes:
+        hand = collect_episodes(args.task, "hand", {}, args.hand_episodes, args.seed + 2000, args.config)
+        train = sets["training"] = Episodes.concatenate([train, hand])
+        sets["held-out hand"] = collect_episodes(args.task, "hand", {}, 100, args.seed + 3000, args.config)
+    for name, ep in sets.items():
         if not ep.finite.all():
             raise SystemExit(f"{(~ep.finite).sum()} {name} episodes hold NaN/inf; not training on them")
     params = init_params(jax.random.key(args.seed), config.model)
     dataset = make_dataset(params, train.obs, train.actions, train.prop)
     state = init_train_state(params, config.train)
     key = jax.random.key(args.seed + 1)
-    print(f"{args.task}, {args.motion}: {args.train} training and {args.test} held-out episodes; "
+    mixed = f" ({args.hand_episodes} of them the hand policy's)" if args.hand_episodes else ""
+    print(f"{args.task}, {args.motion}: {args.train} training episodes{mixed} and {args.test} held-out ones; "
           f"{config.train.steps_per_epoch} train steps per epoch; MAE / range")
-    print("| epoch | held-out MAE | +- SE | training MAE | mean final sigma | loss | s |")
-    print("|---|---|---|---|---|---|---|")
+    hand_column = " held-out hand MAE |" if args.hand_episodes else ""
+    print(f"| epoch | held-out MAE | +- SE | training MAE | mean final sigma |{hand_column} loss | s |")
+    print("|---|---|---|---|---|" + "---|" * (3 if args.hand_episodes else 2))
     start = time.time()
     for epoch in range(1, args.epochs + 1):
         key, k = jax.random.split(key)
@@ -73,8 +89,9 @@ def main(argv=None) -> None:
         held_out, sigma = final_errors(state.params, test)
         in_sample, _ = final_errors(state.params, train)
         width = high - low
+        hand_mae = f" {final_errors(state.params, sets['held-out hand'])[0].mean() / width:.3f} |" if args.hand_episodes else ""
         print(f"| {epoch} | {held_out.mean() / width:.3f} | {held_out.std() / np.sqrt(len(held_out)) / width:.3f} "
-              f"| {in_sample.mean() / width:.3f} | {sigma.mean():.3f} | {history[-1]['loss']:.2f} "
+              f"| {in_sample.mean() / width:.3f} | {sigma.mean():.3f} |{hand_mae} {history[-1]['loss']:.2f} "
               f"| {time.time() - start:.0f} |", flush=True)
 
 
