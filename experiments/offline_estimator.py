@@ -36,12 +36,16 @@ from activetouch.presets import CPU_TASKS, cpu_config
 from activetouch.train import fit, init_train_state
 
 
-def final_errors(params, episodes) -> tuple[np.ndarray, np.ndarray]:
+def final_errors(params, beliefs, truth) -> tuple[np.ndarray, np.ndarray]:
     """|final property mean - truth| (physical units) f64[B] and the final sigma (normalised) f64[B]
-    of the filter with `params` replayed over `episodes` (collect.Episodes) from the prior."""
-    beliefs = replay_beliefs(params, episodes.obs, episodes.actions)
+    of `beliefs` (Belief with leading [B, S]: the filter with `params` over B episodes)."""
     mean, std = property_mean_std(params, jax.tree.map(lambda x: x[:, -1], beliefs))
-    return np.abs(np.asarray(mean, np.float64) - episodes.prop), np.asarray(std, np.float64)
+    return np.abs(np.asarray(mean, np.float64) - truth), np.asarray(std, np.float64)
+
+
+def held_out_errors(params, episodes) -> tuple[np.ndarray, np.ndarray]:
+    """final_errors of the filter with `params` replayed over `episodes` (collect.Episodes) from the prior."""
+    return final_errors(params, replay_beliefs(params, episodes.obs, episodes.actions), episodes.prop)
 
 
 def main(argv=None) -> None:
@@ -82,14 +86,14 @@ def main(argv=None) -> None:
     hand_column = " held-out hand MAE |" if args.hand_episodes else ""
     print(f"| epoch | held-out MAE | +- SE | training MAE | mean final sigma |{hand_column} loss | s |")
     print("|---|---|---|---|---|" + "---|" * (3 if args.hand_episodes else 2))
+    width = high - low
     start = time.time()
     for epoch in range(1, args.epochs + 1):
         key, k = jax.random.split(key)
-        state, dataset, history = fit(state, dataset, k, 1)
-        held_out, sigma = final_errors(state.params, test)
-        in_sample, _ = final_errors(state.params, train)
-        width = high - low
-        hand_mae = f" {final_errors(state.params, sets['held-out hand'])[0].mean() / width:.3f} |" if args.hand_episodes else ""
+        state, dataset, history = fit(state, dataset, k, 1)  # ends with the training beliefs refreshed
+        held_out, sigma = held_out_errors(state.params, test)
+        in_sample, _ = final_errors(state.params, dataset.beliefs, train.prop)
+        hand_mae = f" {held_out_errors(state.params, sets['held-out hand'])[0].mean() / width:.3f} |" if args.hand_episodes else ""
         print(f"| {epoch} | {held_out.mean() / width:.3f} | {held_out.std() / np.sqrt(len(held_out)) / width:.3f} "
               f"| {in_sample.mean() / width:.3f} | {sigma.mean():.3f} |{hand_mae} {history[-1]['loss']:.2f} "
               f"| {time.time() - start:.0f} |", flush=True)

@@ -39,11 +39,16 @@ MOTIONS = {
 }
 
 
+def wrist_readings(episodes) -> np.ndarray:
+    """f64[B, T, 6]: the wrist force-torque readings minus the rest reading (N, N m), the
+    collector's feature map (`activetouch.collect.obs_features`) undone."""
+    return np.sinh(episodes.obs[..., 7:].astype(np.float64)) * np.asarray(OBS_SCALE[7:], np.float64)
+
+
 def summaries(episodes) -> np.ndarray:
     """f64[B, F]: per force-torque channel, the 50/90/100 % quantiles of |reading - rest| over the
     episode, the tip position (m) at the step of the largest force, and the squares of all of them."""
-    scale = np.asarray(OBS_SCALE[7:], np.float64)
-    ft = np.abs(np.sinh(episodes.obs[..., 7:].astype(np.float64)) * scale)  # [B, T, 6] in N, N m
+    ft = np.abs(wrist_readings(episodes))  # [B, T, 6]
     quantiles = np.quantile(ft, [0.5, 0.9, 1.0], axis=1).transpose(1, 0, 2).reshape(len(ft), -1)
     peak = np.linalg.norm(ft[..., :3], axis=-1).argmax(1)
     tip = episodes.tip[np.arange(len(ft)), peak + 1].astype(np.float64)
@@ -55,8 +60,7 @@ def sliding_force(episodes, min_force_n: float = 2.0, min_speed_m: float = 0.001
     """f64[B, 3]: per episode, the median horizontal wrist force (N) over the steps where it
     exceeds `min_force_n` while the tip moves more than `min_speed_m` per step horizontally (0
     where fewer than `min_steps` such steps), its square, and whether there were enough steps."""
-    scale = np.asarray(OBS_SCALE[7:10], np.float64)
-    force = np.linalg.norm((np.sinh(episodes.obs[..., 7:10].astype(np.float64)) * scale)[..., :2], axis=-1)  # [B, T]
+    force = np.linalg.norm(wrist_readings(episodes)[..., :2], axis=-1)  # [B, T]
     speed = np.linalg.norm(np.diff(episodes.tip[..., :2].astype(np.float64), axis=1), axis=-1)  # [B, T]
     pushing = (force > min_force_n) & (speed > min_speed_m)
     enough = pushing.sum(1) >= min_steps
