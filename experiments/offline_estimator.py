@@ -5,7 +5,8 @@ waypoints) under the task's CPU config and `--test` fresh ones, then trains the 
 first set alone, one epoch at a time (`steps_per_epoch` train steps, then a belief refresh: the
 loop's inner step without collecting), and after each epoch prints the filter's final-step MAE as
 a fraction of the property's range (0.25 = always answering the middle) on the held-out episodes
-and on the training ones, and the mean final sigma (normalised units; the prior's is 0.3). It
+(with its bias, the mean signed error, and the correlation of estimate and truth) and on the
+training ones, and the mean final sigma (normalised units; the prior's is 0.3). It
 separates "the data hold no property" (`property_information.py`) from "the estimator does not
 learn it" and from "it memorises the training episodes" (in-sample MAE falls, held-out does not).
 With `--hand-episodes N`, N of the training episodes are the hand-engineered policy's instead
@@ -36,16 +37,24 @@ from activetouch.presets import CPU_TASKS, cpu_config
 from activetouch.train import fit, init_train_state
 
 
-def final_errors(params, beliefs, truth) -> tuple[np.ndarray, np.ndarray]:
-    """|final property mean - truth| (physical units) f64[B] and the final sigma (normalised) f64[B]
-    of `beliefs` (Belief with leading [B, S]: the filter with `params` over B episodes)."""
+def final_estimates(params, beliefs) -> tuple[np.ndarray, np.ndarray]:
+    """The final property mean (physical units) f64[B] and sigma (normalised) f64[B] of `beliefs`
+    (Belief with leading [B, S]: the filter with `params` over B episodes)."""
     mean, std = property_mean_std(params, jax.tree.map(lambda x: x[:, -1], beliefs))
-    return np.abs(np.asarray(mean, np.float64) - truth), np.asarray(std, np.float64)
+    return np.asarray(mean, np.float64), np.asarray(std, np.float64)
 
 
-def held_out_errors(params, episodes) -> tuple[np.ndarray, np.ndarray]:
-    """final_errors of the filter with `params` replayed over `episodes` (collect.Episodes) from the prior."""
-    return final_errors(params, replay_beliefs(params, episodes.obs, episodes.actions), episodes.prop)
+def held_out_estimates(params, episodes) -> tuple[np.ndarray, np.ndarray]:
+    """final_estimates of the filter with `params` replayed over `episodes` (collect.Episodes) from the prior."""
+    return final_estimates(params, replay_beliefs(params, episodes.obs, episodes.actions))
+
+
+def error_summary(estimate, truth, width: float) -> dict:
+    """MAE, its SE and the bias (mean signed error), as fractions of the range `width`, and the
+    correlation of estimate and truth, over B episodes (f64[B] each)."""
+    error = (estimate - truth) / width
+    return {"mae": np.abs(error).mean(), "se": np.abs(error).std() / np.sqrt(len(error)),
+            "bias": error.mean(), "corr": np.corrcoef(estimate, truth)[0, 1]}
 
 
 def main(argv=None) -> None:
@@ -84,20 +93,21 @@ def main(argv=None) -> None:
     print(f"{args.task}, {args.motion}: {args.train} training episodes{mixed} and {args.test} held-out ones; "
           f"{config.train.steps_per_epoch} train steps per epoch; MAE / range")
     hand_column = " held-out hand MAE |" if args.hand_episodes else ""
-    print(f"| epoch | held-out MAE | +- SE | training MAE | mean final sigma |{hand_column} loss | s |")
-    print("|---|---|---|---|---|" + "---|" * (3 if args.hand_episodes else 2))
+    print(f"| epoch | held-out MAE | +- SE | bias | corr | training MAE | mean final sigma |{hand_column} loss | s |")
+    print("|---|---|---|---|---|---|---|" + "---|" * (3 if args.hand_episodes else 2))
     width = high - low
     start = time.time()
     for epoch in range(1, args.epochs + 1):
         key, k = jax.random.split(key)
         state, dataset, history = fit(state, dataset, k, 1)  # ends with the training beliefs refreshed
-        held_out, sigma = held_out_errors(state.params, test)
-        in_sample, _ = final_errors(state.params, dataset.beliefs, train.prop)
-        hand_mae = f" {held_out_errors(state.params, sets['held-out hand'])[0].mean() / width:.3f} |" if args.hand_episodes else ""
-        print(f"| {epoch} | {held_out.mean() / width:.3f} | {held_out.std() / np.sqrt(len(held_out)) / width:.3f} "
-              f"| {in_sample.mean() / width:.3f} | {sigma.mean():.3f} |{hand_mae} {history[-1]['loss']:.2f} "
+        estimate, sigma = held_out_estimates(state.params, test)
+        held_out = error_summary(estimate, test.prop, width)
+        in_sample = error_summary(final_estimates(state.params, dataset.beliefs)[0], train.prop, width)
+        hand_mae = (f" {error_summary(held_out_estimates(state.params, sets['held-out hand'])[0], sets['held-out hand'].prop, width)['mae']:.3f} |"
+                    if args.hand_episodes else "")
+        print(f"| {epoch} | {held_out['mae']:.3f} | {held_out['se']:.3f} | {held_out['bias']:+.3f} | {held_out['corr']:+.2f} "
+              f"| {in_sample['mae']:.3f} | {sigma.mean():.3f} |{hand_mae} {history[-1]['loss']:.2f} "
               f"| {time.time() - start:.0f} |", flush=True)
-
 
 if __name__ == "__main__":
     main()

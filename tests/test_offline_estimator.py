@@ -1,0 +1,26 @@
+"""experiments/offline_estimator.py: the per-epoch error summary of the final estimates."""
+
+import os
+import sys
+
+import numpy as np
+import pytest
+
+_EXPERIMENTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments")
+sys.path.insert(0, _EXPERIMENTS)
+import offline_estimator  # noqa: E402
+
+sys.path.remove(_EXPERIMENTS)
+
+
+@pytest.mark.fast
+def test_error_summary_separates_a_shared_bias_from_a_reading_of_the_property():
+    truth = np.linspace(1.0, 2.0, 101)  # kg, range 1
+    shifted = offline_estimator.error_summary(truth + 0.2, truth, 1.0)  # reads it, 0.2 too high
+    assert shifted["mae"] == pytest.approx(0.2) and shifted["bias"] == pytest.approx(0.2)
+    assert shifted["corr"] == pytest.approx(1.0) and shifted["se"] == pytest.approx(0.0, abs=1e-12)
+    flipped = offline_estimator.error_summary(3.0 - truth, truth, 1.0)  # unbiased, reads it backwards
+    assert flipped["bias"] == pytest.approx(0.0, abs=1e-12) and flipped["corr"] == pytest.approx(-1.0)
+    assert flipped["mae"] == pytest.approx(np.abs(3.0 - 2 * truth).mean())
+    halved = offline_estimator.error_summary(truth + 0.2, truth, 2.0)  # the range scales all but corr
+    assert halved["mae"] == pytest.approx(0.1) and halved["corr"] == pytest.approx(1.0)
