@@ -103,11 +103,14 @@ def main(argv=None) -> None:
         estimate, sigma = held_out_estimates(state.params, test)
         held_out = error_summary(estimate, test.prop, width)
         in_sample = error_summary(final_estimates(state.params, dataset.beliefs)[0], train.prop, width)
-        hand_mae = (f" {error_summary(held_out_estimates(state.params, sets['held-out hand'])[0], sets['held-out hand'].prop, width)['mae']:.3f} |"
-                    if args.hand_episodes else "")
+        hand_mae = ""
+        if args.hand_episodes:
+            hand_test = sets["held-out hand"]
+            hand_mae = f" {error_summary(held_out_estimates(state.params, hand_test)[0], hand_test.prop, width)['mae']:.3f} |"
         print(f"| {epoch} | {held_out['mae']:.3f} | {held_out['se']:.3f} | {held_out['bias']:+.3f} | {held_out['corr']:+.2f} "
               f"| {in_sample['mae']:.3f} | {sigma.mean():.3f} |{hand_mae} {history[-1]['loss']:.2f} "
               f"| {time.time() - start:.0f} |", flush=True)
+
 
 if __name__ == "__main__":
     main()
