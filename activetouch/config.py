@@ -148,6 +148,10 @@ class TrainConfig:
     batch_size: int = 64  # sub-sequences per step
     seq_len: int = 16  # L < T, the truncated-BPTT window
     steps_per_epoch: int = 200  # train steps between belief refreshes
+    # True: each window starts from the belief the CURRENT parameters give there (replayed from
+    # the prior, no gradient) instead of the stored one, which older parameters gave. Beyond the
+    # paper (its windows start from stored beliefs); costs T - L filter steps per window.
+    refilter_start: bool = False
     refresh_chunk: int = 256  # episodes replayed at once in the belief refresh (memory bound)
     max_skipped: int = 10  # fit() raises once more steps than this were skipped as non-finite
     loss: LossConfig = LossConfig()
@@ -160,6 +164,8 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be a positive int, got {value!r}")
         if not (isinstance(self.decay_steps, int) and self.decay_steps >= 0):
             raise ValueError(f"TrainConfig.decay_steps must be an int >= 0, got {self.decay_steps!r}")
+        if not isinstance(self.refilter_start, bool):
+            raise ValueError(f"TrainConfig.refilter_start must be True or False, got {self.refilter_start!r}")
         if not (isinstance(self.max_skipped, int) and self.max_skipped >= 0):
             raise ValueError(f"TrainConfig.max_skipped must be an int >= 0, got {self.max_skipped!r}")
         steps = self.loss.open_loop_steps

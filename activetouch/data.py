@@ -16,7 +16,7 @@ import numpy as np
 from flax import struct
 
 from activetouch.config import ModelConfig
-from activetouch.filter import Belief, filter_sequence, initial_belief
+from activetouch.filter import Belief, filter_sequence, filter_step, initial_belief
 from activetouch.ring_buffer import ring_add_batch, ring_at
 
 
@@ -141,9 +141,26 @@ def make_dataset(params, obs, actions, property_physical, chunk: int = 256, beli
     )
 
 
-def sample_batch(dataset: Dataset, key, batch_size: int, seq_len: int, num_episodes=None) -> Batch:
+def belief_before(params, actions, obs, start, max_start: int) -> Belief:
+    """The filter with `params` replayed from the prior over the first `start` steps of one
+    episode (actions f32[T, A], obs f32[T, D]; start: int, may be traced, <= max_start): the
+    belief before actions[start]. A masked scan over the first `max_start` steps (static)."""
+
+    def step(belief, inputs):
+        t, action, o = inputs
+        moved = filter_step(params, belief, action, o)
+        return jax.tree.map(lambda new, old: jnp.where(t < start, new, old), moved, belief), None
+
+    steps = (jnp.arange(max_start), actions[:max_start], obs[:max_start])
+    return jax.lax.scan(step, initial_belief(params), steps)[0]
+
+
+def sample_batch(dataset: Dataset, key, batch_size: int, seq_len: int, num_episodes=None,
+                 refilter_params=None) -> Batch:
     """Uniformly random episodes and start steps t in [0, T - L] (multiples of belief_stride);
-    belief0 = the stored belief at t. Jittable with batch_size and seq_len static.
+    belief0 = the stored belief at t, or with `refilter_params` the filter with those parameters
+    replayed from the prior up to t (`belief_before`: fresh, at the cost of T - L filter steps
+    per window). Jittable with batch_size and seq_len static.
     num_episodes: sample only the first rows (an int, may be traced: a partly filled replay
     buffer); None = all E."""
     if seq_len > dataset.horizon:
@@ -160,11 +177,17 @@ def sample_batch(dataset: Dataset, key, batch_size: int, seq_len: int, num_episo
         return jax.lax.dynamic_slice_in_dim(row, t, seq_len, axis=0)
 
     take = jax.vmap(window, in_axes=(None, 0, 0))
+    if refilter_params is None:
+        belief0 = Belief(mean=dataset.beliefs.mean[episode, slot], cov=dataset.beliefs.cov[episode, slot])
+    else:
+        replay = jax.vmap(belief_before, in_axes=(None, 0, 0, 0, None))
+        max_start = dataset.horizon - seq_len
+        belief0 = replay(refilter_params, dataset.actions[episode], dataset.obs[episode], start, max_start)
     return Batch(
         obs=take(dataset.obs, episode, start),
         actions=take(dataset.actions, episode, start),
         property=dataset.property[episode],
-        belief0=Belief(mean=dataset.beliefs.mean[episode, slot], cov=dataset.beliefs.cov[episode, slot]),
+        belief0=belief0,
     )
 
 

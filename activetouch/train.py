@@ -90,7 +90,8 @@ def _train_epoch(state: TrainState, dataset: Dataset, key, num_steps: int, num_e
 
     def body(state, k):
         kb, kl = jax.random.split(k)
-        batch = sample_batch(dataset, kb, cfg.batch_size, cfg.seq_len, num_episodes)
+        refilter = state.params if cfg.refilter_start else None
+        batch = sample_batch(dataset, kb, cfg.batch_size, cfg.seq_len, num_episodes, refilter)
         if place_batch is not None:
             batch = place_batch(batch)
         return train_step(state, batch, kl)

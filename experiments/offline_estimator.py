@@ -51,7 +51,11 @@ def held_out_estimates(params, episodes) -> tuple[np.ndarray, np.ndarray]:
 
 def error_summary(estimate, truth, width: float) -> dict:
     """MAE, its SE and the bias (mean signed error), as fractions of the range `width`, and the
-    correlation of estimate and truth, over B episodes (f64[B] each)."""
+    correlation of estimate and truth, over B episodes (f64[B] each). Raises FloatingPointError
+    on a non-finite estimate rather than averaging it."""
+    bad = int(np.size(estimate) - np.count_nonzero(np.isfinite(estimate)))
+    if bad:
+        raise FloatingPointError(f"{bad} of {np.size(estimate)} estimates are NaN/inf")
     error = (estimate - truth) / width
     return {"mae": np.abs(error).mean(), "se": np.abs(error).std() / np.sqrt(len(error)),
             "bias": error.mean(), "corr": np.corrcoef(estimate, truth)[0, 1]}
@@ -101,12 +105,16 @@ def main(argv=None) -> None:
         key, k = jax.random.split(key)
         state, dataset, history = fit(state, dataset, k, 1)  # ends with the training beliefs refreshed
         estimate, sigma = held_out_estimates(state.params, test)
-        held_out = error_summary(estimate, test.prop, width)
-        in_sample = error_summary(final_estimates(state.params, dataset.beliefs)[0], train.prop, width)
-        hand_mae = ""
-        if args.hand_episodes:
-            hand_test = sets["held-out hand"]
-            hand_mae = f" {error_summary(held_out_estimates(state.params, hand_test)[0], hand_test.prop, width)['mae']:.3f} |"
+        try:
+            held_out = error_summary(estimate, test.prop, width)
+            in_sample = error_summary(final_estimates(state.params, dataset.beliefs)[0], train.prop, width)
+            hand_mae = ""
+            if args.hand_episodes:
+                hand_test = sets["held-out hand"]
+                hand_estimate = held_out_estimates(state.params, hand_test)[0]
+                hand_mae = f" {error_summary(hand_estimate, hand_test.prop, width)['mae']:.3f} |"
+        except FloatingPointError as err:
+            raise SystemExit(f"epoch {epoch}: {err}") from None
         print(f"| {epoch} | {held_out['mae']:.3f} | {held_out['se']:.3f} | {held_out['bias']:+.3f} | {held_out['corr']:+.2f} "
               f"| {in_sample['mae']:.3f} | {sigma.mean():.3f} |{hand_mae} {history[-1]['loss']:.2f} "
               f"| {time.time() - start:.0f} |", flush=True)

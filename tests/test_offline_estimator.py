@@ -24,3 +24,10 @@ def test_error_summary_separates_a_shared_bias_from_a_reading_of_the_property():
     assert flipped["mae"] == pytest.approx(np.abs(3.0 - 2 * truth).mean())
     halved = offline_estimator.error_summary(truth + 0.2, truth, 2.0)  # the range scales all but corr
     assert halved["mae"] == pytest.approx(0.1) and halved["corr"] == pytest.approx(1.0)
+
+
+@pytest.mark.fast
+def test_error_summary_refuses_a_non_finite_estimate():
+    truth = np.linspace(1.0, 2.0, 5)
+    with pytest.raises(FloatingPointError, match="2 of 5 estimates"):
+        offline_estimator.error_summary(np.array([1.0, np.nan, 1.5, np.inf, 2.0]), truth, 1.0)

@@ -1,6 +1,8 @@
 """Training (activetouch/data.py, train.py): batches, belief refresh, compile-once, the NaN rule,
 and learning end to end on the synthetic pushed block."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -40,6 +42,24 @@ def test_sample_batch_windows_match_the_dataset_and_stored_beliefs():
         starts = [t for t in range(dataset.horizon - 8 + 1) if np.array_equal(obs[e, t : t + 8], batch.obs[b])]
         assert len(starts) == 1
         np.testing.assert_array_equal(batch.belief0.mean[b], beliefs[e, starts[0]])
+
+
+def test_refiltered_windows_start_from_the_given_params_replay_not_the_stored_belief():
+    params, dataset, _ = _setup()
+    other = models.init_params(jax.random.key(42), params.config)
+    fresh = data.refresh_beliefs(other, dataset).beliefs.mean
+    batch = SAMPLE(dataset, jax.random.key(3), 5, 8, None, other)
+    stored = SAMPLE(dataset, jax.random.key(3), 5, 8)
+    np.testing.assert_array_equal(batch.obs, stored.obs)  # the same windows
+    obs, starts = np.asarray(dataset.obs), []
+    for b in range(5):
+        e = int(np.flatnonzero(np.asarray(dataset.property) == float(batch.property[b]))[0])
+        (t,) = [t for t in range(dataset.horizon - 8 + 1) if np.array_equal(obs[e, t : t + 8], batch.obs[b])]
+        np.testing.assert_allclose(batch.belief0.mean[b], fresh[e, t], rtol=1e-5, atol=1e-6)
+        if t > 0:
+            assert not np.allclose(batch.belief0.mean[b], stored.belief0.mean[b])
+        starts.append(t)
+    assert max(starts) > 0  # at least one window starts past the prior
 
 
 def test_stored_beliefs_are_the_filter_replay_and_refresh_uses_new_params():
@@ -106,6 +126,8 @@ def test_bad_data_raises_clear_errors():
         train.fit(state, dataset.replace(obs=dataset.obs[:, :8], actions=dataset.actions[:, :8]), jax.random.key(0), 1)
     with pytest.raises(ValueError, match="TrainConfig.batch_size"):
         TrainConfig(batch_size=0)
+    with pytest.raises(ValueError, match="TrainConfig.refilter_start must be True or False"):
+        TrainConfig(refilter_start="yes")
     assert config.property_low == 0.5
 
 
@@ -117,6 +139,15 @@ def test_fit_runs_epochs_and_refreshes_beliefs():
     e = 2
     want = F.filter_sequence(state.params, F.initial_belief(state.params), dataset.actions[e], dataset.obs[e])
     np.testing.assert_allclose(refreshed.beliefs.mean[e, 1:], want.mean, rtol=1e-4, atol=1e-5)
+
+
+def test_fit_with_refiltered_window_starts_trains():
+    params, dataset, _ = _setup()
+    state = train.init_train_state(params, dataclasses.replace(SMALL_TRAIN, refilter_start=True))
+    state, _, history = train.fit(state, dataset, jax.random.key(0), epochs=1)
+    assert int(state.step) == 3 and np.isfinite(history[0]["loss"])
+    moved = [not np.allclose(a, b) for a, b in zip(jax.tree.leaves(state.params), jax.tree.leaves(params))]
+    assert any(moved)
 
 
 def _learn_pushed_block(seed: int):
