@@ -1,4 +1,5 @@
-"""Why a planner does (not) seek the informative contact, height task: two measurements.
+"""Why a planner does (not) seek the informative contact: four measurements (reach and mixed on
+the height task, rollout and exploit on RUN_DIR's task).
 
     python experiments/diagnose_planner.py reach [--horizon 20] [--episodes 192]
     python experiments/diagnose_planner.py rollout RUN_DIR
@@ -10,11 +11,12 @@ rho; the workspace clip on the predicted tip path) executed OPEN LOOP in the rea
 from the start pose: the fraction that ever rests on the block's top (Task.informative_contact)
 within the horizon, and the mean lowest tip height, per rho.
 
-rollout: on hand-engineered episodes (the behaviour that reveals the height), does RUN_DIR's
+rollout: on hand-engineered episodes (the behaviour that reveals the property), does RUN_DIR's
 learned model PREDICT the information in the planner's open-loop rollout? Prints, per episode,
 the real filter's final sigma and the simulated rollout's (belief_log_sigmas: the same actions,
-the world started at the prior latent mean with the TRUE property, no noise), and the peak
-|F/T z| feature of the real and the simulated observations.
+the world started at the prior latent mean with the TRUE property, no noise; the task's units),
+and the peak |F/T z| and horizontal |F/T x, y| features of the real and the simulated
+observations.
 mixed: trains the demo config on hand-engineered and random iterations alternately (16k env
 steps) into OUT_DIR, then prints its MAE on 10 hand-policy evaluation episodes: a model that has
 seen the informative contact in half its data and the rest of the box in the other half.
@@ -45,7 +47,7 @@ from activetouch.loop import Run
 from activetouch.mpc import sample_candidates
 from envs_mjx.tasks.height import HeightConfig
 
-FORCE_Z = 9  # feature index of the F/T z force
+FORCE_XY, FORCE_Z = slice(7, 9), 9  # feature indices of the F/T x, y and z forces
 
 
 def reach(horizon: int, episodes: int) -> None:
@@ -72,11 +74,11 @@ def reach(horizon: int, episodes: int) -> None:
 
 def rollout(run_dir: str, episodes: int = 8) -> None:
     run = Run.resume(run_dir)
-    params, rest = run.state.params, jnp.asarray(run.rest_obs)
+    params, rest, task = run.state.params, jnp.asarray(run.rest_obs), run.config.task
     run.close()
     c = params.config
     n = c.latent_dim
-    env = envs_mjx.make("height", backend="c", batch=episodes, nthread=1)
+    env = envs_mjx.make(task, backend="c", batch=episodes, nthread=1)
     env.reset(jax.random.key(5))
     filt = jax.jit(jax.vmap(F.filter_step, in_axes=(None, 0, 0, 0)))
     b = jax.tree.map(lambda x: jnp.broadcast_to(x, (episodes,) + x.shape), F.initial_belief(params))
@@ -104,12 +106,15 @@ def rollout(run_dir: str, episodes: int = 8) -> None:
     sim_sigma = c.property_range * np.exp(np.asarray(jax.jit(jax.vmap(
         lambda x, a: belief_log_sigmas(params, b0, x, a, zero)))(x0, acts)))
     sim_obs = np.asarray(jax.jit(jax.vmap(world))(x0, acts))
+    peak_xy = lambda o: float(np.linalg.norm(o[:, FORCE_XY], axis=-1).max())  # noqa: E731
     for i in np.argsort(env.prop):
-        print(json.dumps({"height_m": round(float(env.prop[i]), 3),
-                          "real_filter_final_sigma_m": round(float(real_sigma[i]), 4),
-                          "simulated_final_sigma_m": round(float(sim_sigma[i, -1]), 4),
+        print(json.dumps({"task": task, "property": round(float(env.prop[i]), 3),
+                          "real_filter_final_sigma": round(float(real_sigma[i]), 4),
+                          "simulated_final_sigma": round(float(sim_sigma[i, -1]), 4),
                           "real_peak_force_z_feature": round(float(np.abs(feats[i, :, FORCE_Z]).max()), 2),
-                          "simulated_peak_force_z_feature": round(float(np.abs(sim_obs[i, :, FORCE_Z]).max()), 2)}))
+                          "simulated_peak_force_z_feature": round(float(np.abs(sim_obs[i, :, FORCE_Z]).max()), 2),
+                          "real_peak_force_xy_feature": round(peak_xy(feats[i]), 2),
+                          "simulated_peak_force_xy_feature": round(peak_xy(sim_obs[i]), 2)}))
     env.close()
 
 
