@@ -30,18 +30,25 @@ def _setup(n_episodes=12):
     return params, dataset, train.init_train_state(params, SMALL_TRAIN)
 
 
+def _window_origin(dataset, batch, b: int) -> tuple[int, int]:
+    """(episode, start) of the batch's window b in the dataset: the episode by its property, the
+    start by matching obs (asserted unique)."""
+    obs, length = np.asarray(dataset.obs), batch.obs.shape[1]
+    e = int(np.flatnonzero(np.asarray(dataset.property) == float(batch.property[b]))[0])
+    starts = [t for t in range(dataset.horizon - length + 1) if np.array_equal(obs[e, t : t + length], batch.obs[b])]
+    assert len(starts) == 1
+    return e, starts[0]
+
+
 def test_sample_batch_windows_match_the_dataset_and_stored_beliefs():
     params, dataset, _ = _setup()
     batch = SAMPLE(dataset, jax.random.key(3), 5, 8)
     assert batch.obs.shape == (5, 8, 2) and batch.actions.shape == (5, 8, 1)
     assert batch.belief0.mean.shape == (5, 7) and batch.belief0.cov.shape == (5, 7, 7)
-    obs, beliefs = np.asarray(dataset.obs), np.asarray(dataset.beliefs.mean)
+    beliefs = np.asarray(dataset.beliefs.mean)
     for b in range(5):
-        # Find the window in the dataset: episode by property, start by matching obs.
-        e = int(np.flatnonzero(np.asarray(dataset.property) == float(batch.property[b]))[0])
-        starts = [t for t in range(dataset.horizon - 8 + 1) if np.array_equal(obs[e, t : t + 8], batch.obs[b])]
-        assert len(starts) == 1
-        np.testing.assert_array_equal(batch.belief0.mean[b], beliefs[e, starts[0]])
+        e, t = _window_origin(dataset, batch, b)
+        np.testing.assert_array_equal(batch.belief0.mean[b], beliefs[e, t])
 
 
 def test_refiltered_windows_start_from_the_given_params_replay_not_the_stored_belief():
@@ -51,10 +58,9 @@ def test_refiltered_windows_start_from_the_given_params_replay_not_the_stored_be
     batch = SAMPLE(dataset, jax.random.key(3), 5, 8, None, other)
     stored = SAMPLE(dataset, jax.random.key(3), 5, 8)
     np.testing.assert_array_equal(batch.obs, stored.obs)  # the same windows
-    obs, starts = np.asarray(dataset.obs), []
+    starts = []
     for b in range(5):
-        e = int(np.flatnonzero(np.asarray(dataset.property) == float(batch.property[b]))[0])
-        (t,) = [t for t in range(dataset.horizon - 8 + 1) if np.array_equal(obs[e, t : t + 8], batch.obs[b])]
+        e, t = _window_origin(dataset, batch, b)
         np.testing.assert_allclose(batch.belief0.mean[b], fresh[e, t], rtol=1e-5, atol=1e-6)
         if t > 0:
             assert not np.allclose(batch.belief0.mean[b], stored.belief0.mean[b])
