@@ -54,7 +54,7 @@ def final_evaluation(run, episodes: int, return_episodes: bool = False):
     """MAE (physical units) of `run`'s current estimator and its evaluations' controller
     (LoopConfig.evaluation_config) on `episodes` episodes drawn
     from a key that depends only on the seed (the same properties for every method): a dict with
-    mae, mae_std, mae_se (standard error of the mean), contact_rate, final_sigma,
+    mae, mae_std, mae_se (standard error of the mean), contact_rate, final_sigma, coverage_2sigma,
     eval_nan_episodes, episodes; with return_episodes, (summary, the collected `collect.Episodes`,
     the per-episode dict of `metrics.evaluate_episodes`: estimate, truth, finite, ...)."""
     import jax
@@ -74,7 +74,8 @@ def final_evaluation(run, episodes: int, return_episodes: bool = False):
     ok = episodes - row["eval_nan_episodes"]
     se = row["mae_std"] / ok ** 0.5 if ok > 1 else float("nan")
     summary = {"mae": row["mae"], "mae_std": row["mae_std"], "mae_se": se, "contact_rate": row["contact_rate"],
-               "final_sigma": row["final_sigma"], "eval_nan_episodes": row["eval_nan_episodes"], "episodes": episodes}
+               "final_sigma": row["final_sigma"], "coverage_2sigma": row["coverage_2sigma"],
+               "eval_nan_episodes": row["eval_nan_episodes"], "episodes": episodes}
     return (summary, collected, per_episode) if return_episodes else summary
 
 

@@ -15,7 +15,9 @@ non-finite train steps skipped), buffer_episodes, backend, and the wall seconds 
 iteration's phases: collect_s, train_s, refresh_s, eval_s (this evaluation).
 Behaviour metrics: contact_rate (fraction of the evaluation episodes with the task's informative
 contact, `Task.informative_contact`; None where the task defines none), final_sigma (mean final
-property sigma, physical units), collect_contact_rate (the same rate over this iteration's
+property sigma, physical units), coverage_2sigma (calibration: the fraction of episodes whose
+final |estimate - truth| <= 2 final sigma; 0.954 for a calibrated Gaussian, lower when the
+filter is overconfident), collect_contact_rate (the same rate over this iteration's
 training episodes; None on the row before training) and collect_method (the controller that
 collected them: the run's method, "random" during LoopConfig.explore_steps, "mpc+random" with
 LoopConfig.explore_episodes).
@@ -76,7 +78,8 @@ def summarise(estimate, sigma, truth, finite=None, informative=None) -> tuple[di
     truth f[N]; finite bool[N] (default all): the episode's own finiteness (env, filter), to which
     finite, positive estimates and sigmas are added; informative bool[N] or None (Task.informative_contact).
     Row: mae, mae_std (|last estimate - truth|), mae_curve f[T+1], nll (-log N(truth | last
-    estimate, last sigma)), final_sigma, contact_rate (over the finite episodes; None without
+    estimate, last sigma)), final_sigma, coverage_2sigma (fraction with |last error| <= 2 last
+    sigma), contact_rate (over the finite episodes; None without
     `informative`), eval_nan_episodes. Per episode: estimate, sigma (the last), truth, finite."""
     mean, std = np.asarray(estimate, np.float64), np.asarray(sigma, np.float64)
     truth = np.asarray(truth, np.float64)
@@ -92,6 +95,7 @@ def summarise(estimate, sigma, truth, finite=None, informative=None) -> tuple[di
         "mae_curve": err[g].mean(0).round(6).tolist() if g.size else None,
         "nll": float(nll[g].mean()) if g.size else None,
         "final_sigma": float(std[g, -1].mean()) if g.size else None,
+        "coverage_2sigma": float((err[g, -1] <= 2 * std[g, -1]).mean()) if g.size else None,
         "contact_rate": informative_fraction(informative, g),
         "eval_nan_episodes": int((~ok).sum()),
     }

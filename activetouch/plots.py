@@ -36,6 +36,7 @@ METRIC_LABELS = {
     "mae": "MAE of the final estimate",
     "contact_rate": "informative-contact rate",
     "final_sigma": "mean final sigma",
+    "coverage_2sigma": "fraction of final errors within 2 sigma",
 }
 
 

@@ -5,7 +5,8 @@ properties depend only on the seed (the same for every method of a seed).
     python -m activetouch.sweep --tasks height mass --methods mpc hand random --seeds 0 1 2
 
 Writes, per combination, OUT/<task>/<method>/seed<k>/metrics.jsonl (the run's evaluation rows)
-and final.json (mae, mae_se, mae_std, episodes, contact_rate, final_sigma, env_steps, wall_s);
+and final.json (mae, mae_se, mae_std, episodes, contact_rate, final_sigma, coverage_2sigma,
+env_steps, wall_s);
 then OUT/summary.md (a table per task, the verdicts against random and the ratio to hand) and
 OUT/<task>_curves.png (MAE and informative-contact rate vs env steps, a band over seeds).
 Checkpoints and episodes go to RUNS/<task>/<method>/seed<k> (not committed). A combination with
@@ -32,7 +33,8 @@ from envs_mjx.tasks.base import get_task_class
 
 DEFAULT_OUT = os.path.join("experiments", "results", "cpu")
 DEFAULT_RUNS = os.path.join("runs", "sweep")
-FINAL_KEYS = ("mae", "mae_se", "mae_std", "episodes", "eval_nan_episodes", "contact_rate", "final_sigma")
+FINAL_KEYS = ("mae", "mae_se", "mae_std", "episodes", "eval_nan_episodes", "contact_rate", "final_sigma",
+              "coverage_2sigma")
 
 
 def combination_dir(root: str, task: str, method: str, seed: int) -> str:

@@ -8,7 +8,8 @@ model on 100 fresh episodes (the same properties for every method of a seed).
 --base demo starts from `make demo`'s 16,000-step config instead (height only; the CPU preset of
 the README's 16k variants table).
 
-Prints one JSON line: the overrides, the final mae, mae_se, contact_rate, final_sigma, the wall
+Prints one JSON line: the overrides, the final mae, mae_se, contact_rate, final_sigma,
+coverage_2sigma (the fraction of final errors within 2 sigma), the wall
 seconds, and the per-evaluation (env_steps, mae, contact_rate) of the run. Run directories go to
 --runs (default runs/ablate/<name>).
 """
@@ -48,7 +49,8 @@ def main() -> None:
     final = final_evaluation(run, args.final_episodes)
     run.close()
     print(json.dumps({"task": args.task, "method": args.method, "seed": args.seed, "overrides": args.config,
-                      **{k: final[k] for k in ("mae", "mae_se", "contact_rate", "final_sigma", "episodes")},
+                      **{k: final[k] for k in ("mae", "mae_se", "contact_rate", "final_sigma",
+                                                    "coverage_2sigma", "episodes")},
                       "wall_s": round(time.perf_counter() - t0, 1),
                       "curve": [(r["env_steps"], r["mae"], r["contact_rate"]) for r in rows]}))
 

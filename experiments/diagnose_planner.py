@@ -1,8 +1,9 @@
-"""Why a planner does (not) seek the informative contact: four measurements (reach and mixed on
-the height task, rollout and exploit on RUN_DIR's task).
+"""Why a planner does (not) seek the informative contact: five measurements (reach and mixed on
+the height task, rollout, own and exploit on RUN_DIR's task).
 
     python experiments/diagnose_planner.py reach [--horizon 20] [--episodes 192]
     python experiments/diagnose_planner.py rollout RUN_DIR
+    python experiments/diagnose_planner.py own RUN_DIR
     python experiments/diagnose_planner.py mixed OUT_DIR [--config train.loss.alpha=0.01 ...]
     python experiments/diagnose_planner.py exploit RUN_DIR [--config plan.horizon=30 ...]
 
@@ -17,6 +18,9 @@ the real filter's final sigma and the simulated rollout's (belief_log_sigmas: th
 the world started at the prior latent mean with the TRUE property, no noise; the task's units),
 and the peak |F/T z| and horizontal |F/T x, y| features of the real and the simulated
 observations.
+own: the same on RUN_DIR's newest evaluation episodes (the planner's own executed actions, the
+real filter's stored sigma), averaged over the episodes with and without the informative contact:
+does the model imagine the information of the contacts the planner makes?
 mixed: trains the demo config on hand-engineered and random iterations alternately (16k env
 steps) into OUT_DIR, then prints its MAE on 10 hand-policy evaluation episodes: a model that has
 seen the informative contact in half its data and the rest of the box in the other half.
@@ -33,6 +37,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 
 import jax
 import jax.numpy as jnp
@@ -72,12 +77,40 @@ def reach(horizon: int, episodes: int) -> None:
     env.close()
 
 
+def simulate(params, actions, prop):
+    """The planner's open-loop view of executed `actions` f[E, T, 3] on objects of property `prop`
+    f[E] (the task's units): the belief's property sigma f[E, T+1] (belief_log_sigmas, the world
+    started at the prior latent mean with the TRUE property, no noise; the task's units) and the
+    world model's observation features f[E, T, obs_dim]."""
+    c = params.config
+    n = c.latent_dim
+    E, T = actions.shape[:2]
+    zero = RolloutNoise(process=jnp.zeros((T, n + 1)), obs=jnp.zeros((T, c.obs_dim)))
+    b0 = F.initial_belief(params)
+    m = (jnp.asarray(prop, jnp.float32) - c.property_low) / c.property_range
+    x0 = jnp.concatenate([jnp.broadcast_to(b0.mean[:n], (E, n)), m[:, None]], 1)
+
+    def world(x, acts):
+        def step(carry, a):
+            s, mm, o = _world_step(params, c.property_eps, carry[0], carry[1], a, jnp.zeros(n + 1), jnp.zeros(c.obs_dim))
+            return (s, mm), o
+        return jax.lax.scan(step, (x[:n], x[n]), acts)[1]
+
+    acts = jnp.asarray(actions, jnp.float32)
+    sim_sigma = c.property_range * np.exp(np.asarray(jax.jit(jax.vmap(
+        lambda x, a: belief_log_sigmas(params, b0, x, a, zero)))(x0, acts)))
+    return sim_sigma, np.asarray(jax.jit(jax.vmap(world))(x0, acts))
+
+
+def peak_forces(obs) -> tuple[float, float]:
+    """The peak |F/T z| and horizontal |F/T x, y| features of one episode's observations f[T, obs_dim]."""
+    return float(np.abs(obs[:, FORCE_Z]).max()), float(np.linalg.norm(obs[:, FORCE_XY], axis=-1).max())
+
+
 def rollout(run_dir: str, episodes: int = 8) -> None:
     run = Run.resume(run_dir)
     params, rest, task = run.state.params, jnp.asarray(run.rest_obs), run.config.task
     run.close()
-    c = params.config
-    n = c.latent_dim
     env = envs_mjx.make(task, backend="c", batch=episodes, nthread=1)
     env.reset(jax.random.key(5))
     filt = jax.jit(jax.vmap(F.filter_step, in_axes=(None, 0, 0, 0)))
@@ -89,33 +122,48 @@ def rollout(run_dir: str, episodes: int = 8) -> None:
         b = filt(params, b, jnp.asarray(a), f)
         acts.append(a)
         feats.append(np.asarray(f))
-    acts, feats = jnp.asarray(np.stack(acts, 1)), np.stack(feats, 1)
+    feats = np.stack(feats, 1)
     real_sigma = np.asarray(F.property_mean_std(params, b)[1])
-    T = acts.shape[1]
-    zero = RolloutNoise(process=jnp.zeros((T, n + 1)), obs=jnp.zeros((T, c.obs_dim)))
-    b0 = F.initial_belief(params)
-    m = (jnp.asarray(env.prop, jnp.float32) - c.property_low) / c.property_range
-    x0 = jnp.concatenate([jnp.broadcast_to(b0.mean[:n], (episodes, n)), m[:, None]], 1)
-
-    def world(x, actions):
-        def step(carry, a):
-            s, mm, o = _world_step(params, c.property_eps, carry[0], carry[1], a, jnp.zeros(n + 1), jnp.zeros(c.obs_dim))
-            return (s, mm), o
-        return jax.lax.scan(step, (x[:n], x[n]), actions)[1]
-
-    sim_sigma = c.property_range * np.exp(np.asarray(jax.jit(jax.vmap(
-        lambda x, a: belief_log_sigmas(params, b0, x, a, zero)))(x0, acts)))
-    sim_obs = np.asarray(jax.jit(jax.vmap(world))(x0, acts))
-    peak_xy = lambda o: float(np.linalg.norm(o[:, FORCE_XY], axis=-1).max())  # noqa: E731
+    sim_sigma, sim_obs = simulate(params, np.stack(acts, 1), env.prop)
     for i in np.argsort(env.prop):
+        (rz, rxy), (sz, sxy) = peak_forces(feats[i]), peak_forces(sim_obs[i])
         print(json.dumps({"task": task, "property": round(float(env.prop[i]), 3),
                           "real_filter_final_sigma": round(float(real_sigma[i]), 4),
                           "simulated_final_sigma": round(float(sim_sigma[i, -1]), 4),
-                          "real_peak_force_z_feature": round(float(np.abs(feats[i, :, FORCE_Z]).max()), 2),
-                          "simulated_peak_force_z_feature": round(float(np.abs(sim_obs[i, :, FORCE_Z]).max()), 2),
-                          "real_peak_force_xy_feature": round(peak_xy(feats[i]), 2),
-                          "simulated_peak_force_xy_feature": round(peak_xy(sim_obs[i]), 2)}))
+                          "real_peak_force_z_feature": round(rz, 2), "simulated_peak_force_z_feature": round(sz, 2),
+                          "real_peak_force_xy_feature": round(rxy, 2),
+                          "simulated_peak_force_xy_feature": round(sxy, 2)}))
     env.close()
+
+
+def own(run_dir: str) -> None:
+    """The rollout measurement on RUN_DIR's newest evaluation episodes (the planner's own executed
+    actions, eval_*.npz) instead of the hand policy's: one row per group of episodes, with and
+    without the informative contact."""
+    from activetouch.plots import latest_episode_file
+    from activetouch.render import EPISODE_PARAM_PREFIX
+
+    run = Run.resume(run_dir)
+    params, task = run.state.params, run.config.task
+    run.close()
+    path = latest_episode_file(run_dir)
+    saved = np.load(path)
+    drawn = {k[len(EPISODE_PARAM_PREFIX):]: saved[k] for k in saved.files if k.startswith(EPISODE_PARAM_PREFIX)}
+    env = envs_mjx.make(task, backend="c", batch=1, nthread=1)
+    hit = np.asarray(env.task.informative_contact(env.world.model, saved["tip"], saved["qpos"], saved["truth"], drawn))
+    env.close()
+    sim_sigma, sim_obs = simulate(params, saved["actions"], saved["truth"])
+    real_sigma = saved["property_std"][:, -1]
+    for name, rows in (("informative contact", hit), ("no informative contact", ~hit)):
+        if not rows.any():
+            continue
+        peaks = np.array([peak_forces(o) for o in sim_obs[rows]])
+        print(json.dumps({"task": task, "episodes_file": os.path.basename(path), "group": name,
+                          "episodes": int(rows.sum()),
+                          "real_filter_final_sigma": round(float(real_sigma[rows].mean()), 4),
+                          "simulated_final_sigma": round(float(sim_sigma[rows, -1].mean()), 4),
+                          "simulated_peak_force_z_feature": round(float(peaks[:, 0].mean()), 2),
+                          "simulated_peak_force_xy_feature": round(float(peaks[:, 1].mean()), 2)}))
 
 
 def mixed(out_dir: str, overrides: list[str]) -> None:
@@ -169,6 +217,8 @@ if __name__ == "__main__":
     r.add_argument("--episodes", type=int, default=192)
     o = sub.add_parser("rollout")
     o.add_argument("run_dir")
+    w = sub.add_parser("own")
+    w.add_argument("run_dir")
     x = sub.add_parser("mixed")
     x.add_argument("out_dir")
     x.add_argument("--config", action="append", default=[], help="override of the demo config, key=value")
@@ -180,6 +230,8 @@ if __name__ == "__main__":
         reach(args.horizon, args.episodes)
     elif args.what == "rollout":
         rollout(args.run_dir)
+    elif args.what == "own":
+        own(args.run_dir)
     elif args.what == "mixed":
         mixed(args.out_dir, args.config)
     else:

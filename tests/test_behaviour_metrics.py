@@ -35,7 +35,8 @@ def test_hand_policy_makes_the_informative_contact_and_stillness_does_not(task):
 def test_summarise_judges_the_last_estimate_and_counts_nan_episodes_apart():
     """metrics.summarise (every method's evaluation): the last column is the estimate judged; an
     episode with any non-finite estimate or sigma, or flagged non-finite, is counted, not averaged;
-    the contact rate is over the finite episodes; TD3's evaluation_row is the same summary."""
+    the contact rate and the 2-sigma coverage are over the finite episodes; TD3's evaluation_row is
+    the same summary."""
     from activetouch.baselines.td3 import evaluation_row
     from activetouch.metrics import summarise
 
@@ -48,6 +49,9 @@ def test_summarise_judges_the_last_estimate_and_counts_nan_episodes_apart():
     assert row["mae"] == pytest.approx(0.075) and row["mae_std"] == pytest.approx(0.025)
     np.testing.assert_allclose(row["mae_curve"], [0.175, 0.025, 0.075])
     assert row["contact_rate"] == 0.5 and row["final_sigma"] == pytest.approx(0.1)
+    assert row["coverage_2sigma"] == 1.0  # final errors 0.05 and 0.1 against 2 sigma = 0.2
+    wide = summarise(est[:2], np.full_like(est[:2], 0.04), truth[:2])[0]
+    assert wide["coverage_2sigma"] == 0.5  # 0.05 <= 0.08 is covered, 0.1 is not
     td3 = evaluation_row(dict(prop=truth[:3], mu=est[:3].T, sigma=sig[:3].T))
     assert td3["mae"] == pytest.approx(0.075) and td3["episodes"] == 3 and len(td3["mae_curve"]) == 3
     assert summarise(est[2:3], sig[2:3], truth[2:3])[0]["mae"] is None  # none finite: None, not NaN
