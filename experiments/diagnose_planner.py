@@ -1,9 +1,10 @@
-"""Why a planner does (not) seek the informative contact: five measurements (reach and mixed on
-the height task, rollout, own and exploit on RUN_DIR's task).
+"""Why a planner does (not) seek the informative contact: six measurements (reach and mixed on
+the height task, rollout, onestep, own and exploit on RUN_DIR's task).
 
     python experiments/diagnose_planner.py reach [--horizon 20] [--episodes 192]
     python experiments/diagnose_planner.py rollout RUN_DIR
     python experiments/diagnose_planner.py own RUN_DIR
+    python experiments/diagnose_planner.py onestep RUN_DIR
     python experiments/diagnose_planner.py mixed OUT_DIR [--config train.loss.alpha=0.01 ...]
     python experiments/diagnose_planner.py exploit RUN_DIR [--config plan.horizon=30 ...]
 
@@ -21,6 +22,9 @@ observations.
 own: the same on RUN_DIR's newest evaluation episodes (the planner's own executed actions, the
 real filter's stored sigma), averaged over the episodes with and without the informative contact:
 does the model imagine the information of the contacts the planner makes?
+onestep: on the hand-engineered episodes, the model's one-step predicted F/T features (from the
+real filter's belief one step before) against the real ones over the contact steps: is the open-loop
+blindness in the dynamics or in the observation model?
 mixed: trains the demo config on hand-engineered and random iterations alternately (16k env
 steps) into OUT_DIR, then prints its MAE on 10 hand-policy evaluation episodes: a model that has
 seen the informative contact in half its data and the rest of the box in the other half.
@@ -53,6 +57,7 @@ from activetouch.mpc import sample_candidates
 from envs_mjx.tasks.height import HeightConfig
 
 FORCE_XY, FORCE_Z = slice(7, 9), 9  # feature indices of the F/T x, y and z forces
+CONTACT_FEATURE = 0.5  # |F/T feature| above which a step counts as in contact (onestep)
 
 
 def reach(horizon: int, episodes: int) -> None:
@@ -133,6 +138,44 @@ def rollout(run_dir: str, episodes: int = 8) -> None:
                           "real_peak_force_z_feature": round(rz, 2), "simulated_peak_force_z_feature": round(sz, 2),
                           "real_peak_force_xy_feature": round(rxy, 2),
                           "simulated_peak_force_xy_feature": round(sxy, 2)}))
+    env.close()
+
+
+def onestep(run_dir: str, episodes: int = 8) -> None:
+    """On hand-engineered episodes: the model's ONE-step observation prediction (emission of the
+    predicted latent, from the real filter's belief one step before) against the real
+    observation: the mean |F/T z| and horizontal |F/T x, y| features over the contact steps
+    (either real feature above CONTACT_FEATURE), and the predicted x, y off contact. A
+    one-step prediction that reaches the real force while the open-loop rollout's does not
+    (`rollout`) points at the dynamics drifting off contact, not at the observation model."""
+    run = Run.resume(run_dir)
+    params, rest, task = run.state.params, jnp.asarray(run.rest_obs), run.config.task
+    run.close()
+    n = params.config.latent_dim
+    env = envs_mjx.make(task, backend="c", batch=episodes, nthread=1)
+    env.reset(jax.random.key(5))
+    predicted_obs = jax.jit(jax.vmap(lambda b, a: params.emission(F.predict(params, b, a).mean[:n])[0], in_axes=(0, 0)))
+    filt = jax.jit(jax.vmap(F.filter_step, in_axes=(None, 0, 0, 0)))
+    b = jax.tree.map(lambda x: jnp.broadcast_to(x, (episodes,) + x.shape), F.initial_belief(params))
+    real, pred = [], []
+    for _ in range(env.world.episode_steps):
+        a = jnp.asarray(env.executed_action(env.policy()).astype(np.float32))
+        pred.append(np.asarray(predicted_obs(b, a)))
+        f = obs_features(jnp.asarray(env.step(np.asarray(a)), jnp.float32), rest)
+        b = filt(params, b, a, f)
+        real.append(np.asarray(f))
+    real, pred = np.stack(real, 1), np.stack(pred, 1)
+    for i in np.argsort(env.prop):
+        xy_real, xy_pred = (np.linalg.norm(o[i, :, FORCE_XY], axis=-1) for o in (real, pred))
+        z_real, z_pred = np.abs(real[i, :, FORCE_Z]), np.abs(pred[i, :, FORCE_Z])
+        contact = (xy_real > CONTACT_FEATURE) | (z_real > CONTACT_FEATURE)
+        print(json.dumps({"task": task, "property": round(float(env.prop[i]), 3), "contact_steps": int(contact.sum()),
+                          "first_contact_step": int(contact.argmax()) if contact.any() else None,
+                          "real_mean_force_z_feature_in_contact": round(float(z_real[contact].mean()), 2),
+                          "onestep_mean_force_z_feature_in_contact": round(float(z_pred[contact].mean()), 2),
+                          "real_mean_force_xy_feature_in_contact": round(float(xy_real[contact].mean()), 2),
+                          "onestep_mean_force_xy_feature_in_contact": round(float(xy_pred[contact].mean()), 2),
+                          "onestep_mean_force_xy_feature_off_contact": round(float(xy_pred[~contact].mean()), 2)}))
     env.close()
 
 
@@ -217,6 +260,8 @@ if __name__ == "__main__":
     r.add_argument("--episodes", type=int, default=192)
     o = sub.add_parser("rollout")
     o.add_argument("run_dir")
+    q = sub.add_parser("onestep")
+    q.add_argument("run_dir")
     w = sub.add_parser("own")
     w.add_argument("run_dir")
     x = sub.add_parser("mixed")
@@ -230,6 +275,8 @@ if __name__ == "__main__":
         reach(args.horizon, args.episodes)
     elif args.what == "rollout":
         rollout(args.run_dir)
+    elif args.what == "onestep":
+        onestep(args.run_dir)
     elif args.what == "own":
         own(args.run_dir)
     elif args.what == "mixed":
