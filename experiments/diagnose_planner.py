@@ -112,33 +112,42 @@ def peak_forces(obs) -> tuple[float, float]:
     return float(np.abs(obs[:, FORCE_Z]).max()), float(np.linalg.norm(obs[:, FORCE_XY], axis=-1).max())
 
 
-def rollout(run_dir: str, episodes: int = 8) -> None:
-    run = Run.resume(run_dir)
-    params, rest, task = run.state.params, jnp.asarray(run.rest_obs), run.config.task
-    run.close()
+def hand_episodes(params, rest, task: str, episodes: int):
+    """`episodes` hand-engineered episodes of `task` (reset key 5) filtered by `params`: the
+    properties f[E], actions f[E, T, 3], observation features f[E, T, obs_dim] and the filter's
+    beliefs before each step (T of them, batched over E) and after the last."""
     env = envs_mjx.make(task, backend="c", batch=episodes, nthread=1)
     env.reset(jax.random.key(5))
     filt = jax.jit(jax.vmap(F.filter_step, in_axes=(None, 0, 0, 0)))
     b = jax.tree.map(lambda x: jnp.broadcast_to(x, (episodes,) + x.shape), F.initial_belief(params))
-    acts, feats = [], []
+    acts, feats, beliefs = [], [], []
     for _ in range(env.world.episode_steps):
         a = env.executed_action(env.policy()).astype(np.float32)
         f = obs_features(jnp.asarray(env.step(a), jnp.float32), rest)
+        beliefs.append(b)
         b = filt(params, b, jnp.asarray(a), f)
         acts.append(a)
         feats.append(np.asarray(f))
-    feats = np.stack(feats, 1)
+    prop = np.asarray(env.prop)
+    env.close()
+    return prop, np.stack(acts, 1), np.stack(feats, 1), beliefs, b
+
+
+def rollout(run_dir: str, episodes: int = 8) -> None:
+    run = Run.resume(run_dir)
+    params, rest, task = run.state.params, jnp.asarray(run.rest_obs), run.config.task
+    run.close()
+    prop, acts, feats, _, b = hand_episodes(params, rest, task, episodes)
     real_sigma = np.asarray(F.property_mean_std(params, b)[1])
-    sim_sigma, sim_obs = simulate(params, np.stack(acts, 1), env.prop)
-    for i in np.argsort(env.prop):
+    sim_sigma, sim_obs = simulate(params, acts, prop)
+    for i in np.argsort(prop):
         (rz, rxy), (sz, sxy) = peak_forces(feats[i]), peak_forces(sim_obs[i])
-        print(json.dumps({"task": task, "property": round(float(env.prop[i]), 3),
+        print(json.dumps({"task": task, "property": round(float(prop[i]), 3),
                           "real_filter_final_sigma": round(float(real_sigma[i]), 4),
                           "simulated_final_sigma": round(float(sim_sigma[i, -1]), 4),
                           "real_peak_force_z_feature": round(rz, 2), "simulated_peak_force_z_feature": round(sz, 2),
                           "real_peak_force_xy_feature": round(rxy, 2),
                           "simulated_peak_force_xy_feature": round(sxy, 2)}))
-    env.close()
 
 
 def onestep(run_dir: str, episodes: int = 8) -> None:
@@ -152,31 +161,20 @@ def onestep(run_dir: str, episodes: int = 8) -> None:
     params, rest, task = run.state.params, jnp.asarray(run.rest_obs), run.config.task
     run.close()
     n = params.config.latent_dim
-    env = envs_mjx.make(task, backend="c", batch=episodes, nthread=1)
-    env.reset(jax.random.key(5))
+    prop, acts, real, beliefs, _ = hand_episodes(params, rest, task, episodes)
     predicted_obs = jax.jit(jax.vmap(lambda b, a: params.emission(F.predict(params, b, a).mean[:n])[0], in_axes=(0, 0)))
-    filt = jax.jit(jax.vmap(F.filter_step, in_axes=(None, 0, 0, 0)))
-    b = jax.tree.map(lambda x: jnp.broadcast_to(x, (episodes,) + x.shape), F.initial_belief(params))
-    real, pred = [], []
-    for _ in range(env.world.episode_steps):
-        a = jnp.asarray(env.executed_action(env.policy()).astype(np.float32))
-        pred.append(np.asarray(predicted_obs(b, a)))
-        f = obs_features(jnp.asarray(env.step(np.asarray(a)), jnp.float32), rest)
-        b = filt(params, b, a, f)
-        real.append(np.asarray(f))
-    real, pred = np.stack(real, 1), np.stack(pred, 1)
-    for i in np.argsort(env.prop):
+    pred = np.stack([np.asarray(predicted_obs(b, jnp.asarray(acts[:, t]))) for t, b in enumerate(beliefs)], 1)
+    for i in np.argsort(prop):
         xy_real, xy_pred = (np.linalg.norm(o[i, :, FORCE_XY], axis=-1) for o in (real, pred))
         z_real, z_pred = np.abs(real[i, :, FORCE_Z]), np.abs(pred[i, :, FORCE_Z])
         contact = (xy_real > CONTACT_FEATURE) | (z_real > CONTACT_FEATURE)
-        print(json.dumps({"task": task, "property": round(float(env.prop[i]), 3), "contact_steps": int(contact.sum()),
+        print(json.dumps({"task": task, "property": round(float(prop[i]), 3), "contact_steps": int(contact.sum()),
                           "first_contact_step": int(contact.argmax()) if contact.any() else None,
                           "real_mean_force_z_feature_in_contact": round(float(z_real[contact].mean()), 2),
                           "onestep_mean_force_z_feature_in_contact": round(float(z_pred[contact].mean()), 2),
                           "real_mean_force_xy_feature_in_contact": round(float(xy_real[contact].mean()), 2),
                           "onestep_mean_force_xy_feature_in_contact": round(float(xy_pred[contact].mean()), 2),
                           "onestep_mean_force_xy_feature_off_contact": round(float(xy_pred[~contact].mean()), 2)}))
-    env.close()
 
 
 def own(run_dir: str) -> None:
