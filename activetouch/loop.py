@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -99,6 +100,21 @@ class Run:
         run = Run(config, out_dir, state, buffer, Counters(**meta["counters"]), np.asarray(meta["rest_obs"]))
         run._truncate_metrics()
         return run
+
+    @staticmethod
+    def open(config: LoopConfig, out_dir: str) -> "Run":
+        """Resumes the run in out_dir where it holds a checkpoint (ValueError if of another
+        config), else starts `config` there afresh (clearing anything a run left before its
+        first checkpoint)."""
+        ckpt_dir = os.path.join(out_dir, "checkpoints")
+        if os.path.isdir(ckpt_dir) and os.listdir(ckpt_dir):
+            run = Run.resume(out_dir)
+            if run.config != config.resolved():
+                run.close()
+                raise ValueError(f"{out_dir} holds a run of another config; delete it to start again")
+            return run
+        shutil.rmtree(out_dir, ignore_errors=True)
+        return Run.create(config, out_dir)
 
     @property
     def metrics_path(self) -> str:

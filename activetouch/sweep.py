@@ -60,13 +60,7 @@ def run_one(task: str, method: str, seed: int, out: str, runs: str, final_episod
             return json.load(f)
     config = cpu_config(task, method, seed, steps=steps)
     t0 = time.perf_counter()
-    if os.path.isdir(os.path.join(run_dir, "checkpoints")) and os.listdir(os.path.join(run_dir, "checkpoints")):
-        run = Run.resume(run_dir)
-        if run.config != config.resolved():
-            raise ValueError(f"{run_dir} holds a run of another config; delete it to start again")
-    else:
-        shutil.rmtree(run_dir, ignore_errors=True)
-        run = Run.create(config, run_dir)
+    run = Run.open(config, run_dir)
     try:
         run.train(progress=progress)
         t_final = time.perf_counter()

@@ -10,8 +10,9 @@ the README's 16k variants table).
 
 Prints one JSON line: the overrides, the final mae, mae_se, contact_rate, final_sigma,
 coverage_2sigma (the fraction of final errors within 2 sigma), the wall
-seconds, and the per-evaluation (env_steps, mae, contact_rate) of the run. Run directories go to
---runs (default runs/ablate/<name>).
+seconds (training, summed over resumes, and the final evaluation), and the per-evaluation (env_steps, mae, contact_rate) of the run. Run directories go to
+--runs (default runs/ablate/<name>); the same command resumes an interrupted run from its last
+checkpoint.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import time
 from activetouch.demo import final_evaluation
 from activetouch.loop import Run
 from activetouch.loop_config import apply_overrides
+from activetouch.plots import read_metrics
 from activetouch.presets import cpu_config, demo_config
 
 
@@ -43,16 +45,17 @@ def main() -> None:
     base = cpu_config(args.task, args.method, args.seed) if args.base == "sweep" else demo_config(args.method, args.seed)
     config = apply_overrides(base, args.config)
     name = "_".join([args.task, args.method, f"seed{args.seed}", args.base] + [o.replace("=", "-") for o in args.config])
-    t0 = time.perf_counter()
-    run = Run.create(config, os.path.join(args.runs, name[:200]))
-    rows = run.train(progress=False)
+    run = Run.open(config, os.path.join(args.runs, name[:200]))  # resumes an interrupted run
+    run.train(progress=False)
+    t_final = time.perf_counter()
     final = final_evaluation(run, args.final_episodes)
+    wall_s = run.counters.wall_s + time.perf_counter() - t_final  # training over every resume + final evaluation
     run.close()
     print(json.dumps({"task": args.task, "method": args.method, "seed": args.seed, "overrides": args.config,
                       **{k: final[k] for k in ("mae", "mae_se", "contact_rate", "final_sigma",
                                                     "coverage_2sigma", "episodes")},
-                      "wall_s": round(time.perf_counter() - t0, 1),
-                      "curve": [(r["env_steps"], r["mae"], r["contact_rate"]) for r in rows]}))
+                      "wall_s": round(wall_s, 1),
+                      "curve": [(r["env_steps"], r["mae"], r["contact_rate"]) for r in read_metrics(run.out_dir)]}))
 
 
 if __name__ == "__main__":

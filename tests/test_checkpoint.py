@@ -1,5 +1,5 @@
 """Checkpoints (activetouch/checkpoint.py) and exact resume (activetouch/loop.py): a run stopped
-between iterations and resumed writes the same metrics as an uninterrupted run with the same seed;
+between iterations and resumed (Run.open) writes the same metrics as an uninterrupted run with the same seed;
 a CPU-written checkpoint restores with an explicit CPU sharding and evaluates."""
 
 import dataclasses
@@ -8,6 +8,7 @@ import json
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
+import pytest
 
 from activetouch.checkpoint import cpu_sharding, restore_run
 from activetouch.evaluate import evaluate_checkpoint, format_report
@@ -46,7 +47,9 @@ def test_resume_after_a_stop_between_iterations_gives_identical_metrics(tmp_path
     # A row written after the last checkpoint (a kill between the metrics write and the save) is dropped.
     with open(tmp_path / "part" / "metrics.jsonl", "a") as f:
         f.write(json.dumps(dict(_rows(tmp_path / "part")[-1], evaluation=1, env_steps=60)) + "\n")
-    resumed = Run.resume(str(tmp_path / "part"))
+    with pytest.raises(ValueError, match="another config"):
+        Run.open(dataclasses.replace(CONFIG, seed=CONFIG.seed + 1), str(tmp_path / "part"))
+    resumed = Run.open(CONFIG, str(tmp_path / "part"))  # as the sweep and ablate.py open a run directory
     assert resumed.counters.iteration == 1 and resumed.counters.env_steps == 30
     resumed.train(progress=False)
     resumed_params = jax.tree.map(np.asarray, resumed.state.params.state)
