@@ -52,6 +52,11 @@ class ModelConfig:
     # random init's spurious sensitivities, which the planner's argmin seeks out and the filter
     # trusts. Training grows the dependence where the data shows one.
     zero_property_input: bool = False
+    # The dynamics and process-noise nets see a / action_scale (beyond the paper, which gives no
+    # input scaling). Actions are metres, at most 0.05 per axis (PlanConfig.action_limit_m), so
+    # at 1.0 they enter the GRU 20 times smaller than the O(1) observation features; 0.05 puts
+    # them on the same footing.
+    action_scale: float = 1.0
     cov_jitter: float = 1e-6  # diagonal boost added to the innovation covariance S before Cholesky
     joseph_update: bool = False  # covariance update in Joseph form (O(n^3) more work, more robust)
     dtype: str = "float32"  # "float32" or "float64" (float64 needs jax x64 enabled)
@@ -63,7 +68,7 @@ class ModelConfig:
                 raise ValueError(f"ModelConfig.{name} must be a positive int, got {value!r}")
         _check_positive(
             self,
-            ("std_floor", "property_eps", "init_property_std", "init_state_std"),
+            ("std_floor", "property_eps", "init_property_std", "init_state_std", "action_scale"),
         )
         if not self.init_process_std > self.std_floor:
             raise ValueError(
@@ -108,13 +113,17 @@ class ModelConfig:
 @dataclass(frozen=True)
 class LossConfig:
     """The paper's loss: loss = alpha * (-L_o) + L_m, minimised (per sequence, mean over batch),
-    plus, beyond the paper, open_loop_weight * (-L_ol) (activetouch.losses).
+    plus, beyond the paper, open_loop_weight * (-L_ol) + latent_overshoot_weight * L_lat
+    (activetouch.losses).
 
     alpha multiplies the (negated) observation log-likelihood L_o; the property NLL L_m has
     weight 1. `n_samples` is N, the reparameterised samples per step of the predicted belief.
     open_loop_weight: weight of L_ol, the likelihood of the next `open_loop_steps` observations
     (None = the whole sub-sequence) under the world model run open loop (no filter update) from
     the stored belief given the true property: what the planner's simulated worlds do. 0 = the
+    paper's loss.
+    latent_overshoot_weight: weight of L_lat, the squared distance of the open-loop latent path
+    over the same `open_loop_steps` from the filtered latent means (latent overshooting). 0 = the
     paper's loss.
     """
 
@@ -124,12 +133,15 @@ class LossConfig:
     n_samples: int = 8
     open_loop_weight: float = 0.0
     open_loop_steps: int | None = None
+    latent_overshoot_weight: float = 0.0
 
     def __post_init__(self):
         if not self.alpha >= 0:
             raise ValueError(f"LossConfig.alpha must be >= 0, got {self.alpha!r}")
         if not self.open_loop_weight >= 0:
             raise ValueError(f"LossConfig.open_loop_weight must be >= 0, got {self.open_loop_weight!r}")
+        if not self.latent_overshoot_weight >= 0:
+            raise ValueError(f"LossConfig.latent_overshoot_weight must be >= 0, got {self.latent_overshoot_weight!r}")
         if self.open_loop_steps is not None and not (
                 isinstance(self.open_loop_steps, int) and not isinstance(self.open_loop_steps, bool)
                 and self.open_loop_steps >= 1):

@@ -20,6 +20,18 @@ the observations of the first K steps under the world model run OPEN LOOP from t
 (conditioned on the true property), with no filter update. The planner simulates each candidate
 exactly so (`belief_rollout`); L_o alone trains one-step predictions, after which the model need
 not foresee, say, a contact several steps ahead.
+
+Also beyond the paper (LossConfig.latent_overshoot_weight lambda, default 0): loss += lambda * L_lat,
+
+    L_lat = sum_{t<K} || s_{t+1} - sg(mu_{t+1}^s) ||^2,
+            s_0 = E[b_0^s | m = m_true],  s_{t+1} = f(s_t, m_true, a_t)
+
+the open-loop latent path (from the stored belief's mean given the true property) pulled onto the
+FILTERED latent means mu^s (stop-gradient: a target for the dynamics alone, the filter is not
+pulled towards it): latent overshooting (Hafner et al., PlaNet, 2019). L_ol asks the open-loop
+observations to be likely, which a model may also meet by predicting no contact with a wide
+Gamma; L_lat asks the open-loop latent to reach the states the filter visits, from which the
+observation model already predicts contact one step ahead (experiments/diagnose_planner.py onestep).
 """
 
 from __future__ import annotations
@@ -60,21 +72,46 @@ def observation_log_likelihood(params: models.Params, predicted: Belief, obs, ke
     return jnp.sum(jax.vmap(one_step)(predicted.mean, predicted.cov, obs, keys))
 
 
+def _latent_given_property(params: models.Params, belief0: Belief, m):
+    """The latent marginal of belief0 conditioned on the property m (normalised): (mean f32[n],
+    Cholesky factor of its covariance f32[n, n])."""
+    c = params.config
+    n = c.latent_dim
+    mean, cov = belief0.mean, belief0.cov
+    gain = cov[:n, n] / cov[n, n]
+    cond_mean = mean[:n] + gain * (m - mean[n])
+    cond_cov = cov[:n, :n] - jnp.outer(gain, cov[:n, n]) + c.cov_jitter * jnp.eye(n, dtype=cov.dtype)
+    return cond_mean, jnp.linalg.cholesky(0.5 * (cond_cov + cond_cov.T))
+
+
+def latent_overshoot_loss(params: models.Params, belief0: Belief, actions, filtered_mean, property_physical,
+                          steps: int | None = None):
+    """L_lat of one sequence (module doc): belief0 the belief before actions[0], actions f32[L, A],
+    filtered_mean f32[L, n+1] (the filtered belief means after each action's observation; no
+    gradient flows into them), property (physical units), the first `steps` (None = L) -> f32[]."""
+    n = params.config.latent_dim
+    steps = actions.shape[0] if steps is None else min(steps, actions.shape[0])
+    m = normalise_property(params, property_physical)
+    s0, _ = _latent_given_property(params, belief0, m)
+
+    def step(s, a):
+        s = models.dynamics(params, s, m, a)
+        return s, s
+
+    _, path = jax.lax.scan(step, s0, actions[:steps])
+    return jnp.sum((path - jax.lax.stop_gradient(filtered_mean[:steps, :n])) ** 2)
+
+
 def open_loop_log_likelihood(params: models.Params, belief0: Belief, actions, obs, property_physical, key,
                              n_samples: int, steps: int | None = None):
     """L_ol of one sequence (module doc): belief0 the belief before actions[0], actions f32[L, A],
     obs f32[L, D] (obs[t] follows actions[t]), property (physical units), the first `steps`
     (None = L) observations -> f32[]."""
-    c = params.config
-    n = c.latent_dim
+    n = params.config.latent_dim
     steps = obs.shape[0] if steps is None else min(steps, obs.shape[0])
     m = normalise_property(params, property_physical)
-    mean, cov = belief0.mean, belief0.cov
-    gain = cov[:n, n] / cov[n, n]
-    cond_mean = mean[:n] + gain * (m - mean[n])
-    cond_cov = cov[:n, :n] - jnp.outer(gain, cov[:n, n]) + c.cov_jitter * jnp.eye(n, dtype=cov.dtype)
-    chol = jnp.linalg.cholesky(0.5 * (cond_cov + cond_cov.T))
-    s0 = cond_mean[None] + jax.random.normal(key, (n_samples, n), mean.dtype) @ chol.T  # [N, n]
+    cond_mean, chol = _latent_given_property(params, belief0, m)
+    s0 = cond_mean[None] + jax.random.normal(key, (n_samples, n), cond_mean.dtype) @ chol.T  # [N, n]
 
     def step(s, inputs):
         a, o = inputs
@@ -94,7 +131,8 @@ def property_log_likelihood(params, filtered: Belief, property_physical) -> jax.
 
 
 def sequence_loss(params, belief0: Belief, actions, obs, property_physical, key, config: LossConfig):
-    """(loss f32[], metrics) of one sequence: alpha * (-L_o) + L_m [+ open_loop_weight * (-L_ol)]."""
+    """(loss f32[], metrics) of one sequence: alpha * (-L_o) + L_m [+ open_loop_weight * (-L_ol)]
+    [+ latent_overshoot_weight * L_lat]."""
     predicted, filtered = filter_sequence_with_predictions(params, belief0, actions, obs)
     l_o = observation_log_likelihood(params, predicted, obs, key, config.n_samples)
     l_m = -property_log_likelihood(params, filtered, property_physical)
@@ -112,6 +150,11 @@ def sequence_loss(params, belief0: Belief, actions, obs, property_physical, key,
                                         config.open_loop_steps)
         metrics["L_ol"] = l_ol
         total = total + config.open_loop_weight * (-l_ol)
+    if config.latent_overshoot_weight > 0:
+        l_lat = latent_overshoot_loss(params, belief0, actions, filtered.mean, property_physical,
+                                      config.open_loop_steps)
+        metrics["L_lat"] = l_lat
+        total = total + config.latent_overshoot_weight * l_lat
     return total, metrics
 
 

@@ -209,12 +209,12 @@ class Params:
 
     def linearise_dynamics_transposed(self, s, m, a):
         """Like linearise_dynamics with F_s TRANSPOSED (the planner's hot loop, no transpose)."""
-        s_next, f_s_t, f_x_t = self.module().dynamics.jacobian_transposed(s, _gru_input(m, a))
+        s_next, f_s_t, f_x_t = self.module().dynamics.jacobian_transposed(s, _gru_input(self.config, m, a))
         return s_next, f_s_t, f_x_t[0], process_std(self, s, m, a)
 
     def linearise_dynamics_factored(self, s, m, a):
         """Like linearise_dynamics with F_s as a `GRUStateJacobian` (applied, never formed)."""
-        s_next, f_s, f_x_t = self.module().dynamics.jacobian_factored(s, _gru_input(m, a))
+        s_next, f_s, f_x_t = self.module().dynamics.jacobian_factored(s, _gru_input(self.config, m, a))
         return s_next, f_s, f_x_t[0], process_std(self, s, m, a)
 
     def linearise_observation(self, s):
@@ -246,25 +246,26 @@ def init_params(key: jax.Array, config: ModelConfig = ModelConfig()) -> Params:
     return Params(state=state, graphdef=graphdef, config=config)
 
 
-def _gru_input(m: jax.Array, a: jax.Array) -> jax.Array:
-    return jnp.concatenate([jnp.reshape(m, (1,)), a])
+def _gru_input(config: ModelConfig, m: jax.Array, a: jax.Array) -> jax.Array:
+    """The dynamics' input [m, a / action_scale] f32[1 + A]."""
+    return jnp.concatenate([jnp.reshape(m, (1,)), a / config.action_scale])
 
 
 def dynamics(params: Params, s: jax.Array, m: jax.Array, a: jax.Array) -> jax.Array:
     """f(s, m, a): s f32[n], m f32[] (normalised), a f32[A] -> s_next f32[n]."""
-    return params.module().dynamics(s, _gru_input(m, a))
+    return params.module().dynamics(s, _gru_input(params.config, m, a))
 
 
 def dynamics_jacobian(params: Params, s: jax.Array, m: jax.Array, a: jax.Array):
     """Analytic (s_next f32[n], F_s = df/ds f32[n, n], F_m = df/dm f32[n])."""
-    s_next, f_s, f_x = params.module().dynamics.jacobian(s, _gru_input(m, a))
+    s_next, f_s, f_x = params.module().dynamics.jacobian(s, _gru_input(params.config, m, a))
     return s_next, f_s, f_x[:, 0]
 
 
 def process_std(params: Params, s: jax.Array, m: jax.Array, a: jax.Array) -> jax.Array:
     """Diagonal of the Cholesky factor of Sigma(s, m, a): f32[n], >= std_floor."""
     c = params.config
-    raw = params.module().process_noise(jnp.concatenate([s, jnp.reshape(m, (1,)), a]))
+    raw = params.module().process_noise(jnp.concatenate([s, _gru_input(c, m, a)]))
     return _std_head(raw, c.init_process_std, c.std_floor)
 
 

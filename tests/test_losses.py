@@ -141,3 +141,34 @@ def test_open_loop_term_equals_a_deterministic_rollout_for_a_point_mass_belief()
     weighted, m1 = _loss_and_metrics(params, batch, key, LossConfig(open_loop_weight=0.5))
     assert "L_ol" not in m0 and np.isfinite(m1["L_ol"])
     np.testing.assert_allclose(weighted, base - 0.5 * m1["L_ol"], rtol=1e-5)
+
+
+def test_latent_overshoot_term_is_the_open_loop_latent_distance_to_the_filtered_means():
+    """L_lat = sum_{t<K} ||s_{t+1} - mu_{t+1}^s||^2 with s_0 the belief0 latent given m_true and
+    s_{t+1} = f(s_t, m_true, a_t); its weight adds lambda * L_lat, and no gradient flows through
+    the filtered targets (only the open-loop path moves)."""
+    params = _params()
+    n, length = params.config.latent_dim, 4
+    belief0 = F.initial_belief(params)
+    actions = jax.random.normal(jax.random.key(4), (length, params.config.action_dim))
+    target = jax.random.normal(jax.random.key(5), (length, n + 1))
+    prop = 1.25
+    got = losses.latent_overshoot_loss(params, belief0, actions, target, prop, steps=3)
+    m = (prop - 0.5) / 1.5
+    cov = belief0.cov
+    s = belief0.mean[:n] + cov[:n, n] / cov[n, n] * (m - belief0.mean[n])
+    want = 0.0
+    for t in range(3):
+        s = models.dynamics(params, s, m, actions[t])
+        want += float(jnp.sum((s - target[t, :n]) ** 2))
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+    d_target = jax.grad(lambda y: losses.latent_overshoot_loss(params, belief0, actions, y, prop))(target)
+    assert not np.any(np.asarray(d_target))
+    batch = _batch(params)
+    key = jax.random.key(7)
+    base, m0 = _loss_and_metrics(params, batch, key, LossConfig())
+    weighted, m1 = _loss_and_metrics(params, batch, key, LossConfig(latent_overshoot_weight=0.5))
+    assert "L_lat" not in m0 and m1["L_lat"] > 0
+    np.testing.assert_allclose(weighted, base + 0.5 * m1["L_lat"], rtol=1e-5)
+    with pytest.raises(ValueError, match="latent_overshoot_weight"):
+        LossConfig(latent_overshoot_weight=-1.0)

@@ -1,5 +1,7 @@
 """The world model (activetouch/models.py): analytic and autodiff Jacobians, noise heads, params."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -163,3 +165,20 @@ def test_zero_property_input_makes_the_untrained_filter_claim_no_information():
                   belief0=jax.tree.map(lambda x: x[None], b0))
     grads = jax.grad(losses.loss)(params, batch, jax.random.key(3))
     assert float(jnp.max(jnp.abs(grads.state["dynamics"]["input_gates"]["kernel"][...][0]))) > 0
+
+
+@pytest.mark.fast
+def test_action_scale_divides_the_action_the_dynamics_and_process_noise_see():
+    """ModelConfig.action_scale c: every dynamics entry point (f, its Jacobians, Sigma) of a model
+    with scale c at action a equals the same weights with scale 1 at a / c; the property
+    Jacobian is untouched."""
+    plain = _perturbed(models.init_params(jax.random.key(0), ModelConfig(**SMALL)), jax.random.key(2))
+    scaled = dataclasses.replace(plain, config=plain.config.replace(action_scale=0.05))
+    s, m, a = _point(plain.config)
+    for got, want in ((scaled.linearise_dynamics(s, m, a), plain.linearise_dynamics(s, m, a / 0.05)),
+                      (scaled.linearise_dynamics_transposed(s, m, a), plain.linearise_dynamics_transposed(s, m, a / 0.05)),
+                      (scaled.transition(s, m, a), plain.transition(s, m, a / 0.05))):
+        jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6), got, want)
+    assert not np.allclose(models.dynamics(scaled, s, m, a), models.dynamics(plain, s, m, a))
+    with pytest.raises(ValueError, match="action_scale"):
+        ModelConfig(**SMALL, action_scale=0.0)
