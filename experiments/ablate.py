@@ -9,10 +9,10 @@ model on 100 fresh episodes (the same properties for every method of a seed).
 the README's 16k variants table).
 
 Prints one JSON line: the overrides, the final mae, mae_se, contact_rate, final_sigma,
-coverage_2sigma (the fraction of final errors within 2 sigma), the wall
-seconds (training, summed over resumes, and the final evaluation), and the per-evaluation (env_steps, mae, contact_rate) of the run. Run directories go to
---runs (default runs/ablate/<name>); the same command resumes an interrupted run from its last
-checkpoint.
+coverage_2sigma (the fraction of final errors within 2 sigma), the wall seconds (training,
+summed over resumes, and the final evaluation), and the per-evaluation (env_steps, mae,
+contact_rate) of the run. Run directories go to --runs (default runs/ablate/<name>); the same
+command resumes an interrupted run from its last checkpoint.
 """
 
 from __future__ import annotations

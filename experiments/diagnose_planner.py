@@ -112,6 +112,14 @@ def peak_forces(obs) -> tuple[float, float]:
     return float(np.abs(obs[:, FORCE_Z]).max()), float(np.linalg.norm(obs[:, FORCE_XY], axis=-1).max())
 
 
+def trained_model(run_dir: str):
+    """RUN_DIR's newest parameters, its rest observation f32[obs_dim] (for `obs_features`) and task."""
+    run = Run.resume(run_dir)
+    params, rest, task = run.state.params, jnp.asarray(run.rest_obs), run.config.task
+    run.close()
+    return params, rest, task
+
+
 def hand_episodes(params, rest, task: str, episodes: int):
     """`episodes` hand-engineered episodes of `task` (reset key 5) filtered by `params`: the
     properties f[E], actions f[E, T, 3], observation features f[E, T, obs_dim] and the filter's
@@ -134,9 +142,7 @@ def hand_episodes(params, rest, task: str, episodes: int):
 
 
 def rollout(run_dir: str, episodes: int = 8) -> None:
-    run = Run.resume(run_dir)
-    params, rest, task = run.state.params, jnp.asarray(run.rest_obs), run.config.task
-    run.close()
+    params, rest, task = trained_model(run_dir)
     prop, acts, feats, _, b = hand_episodes(params, rest, task, episodes)
     real_sigma = np.asarray(F.property_mean_std(params, b)[1])
     sim_sigma, sim_obs = simulate(params, acts, prop)
@@ -157,9 +163,7 @@ def onestep(run_dir: str, episodes: int = 8) -> None:
     (either real feature above CONTACT_FEATURE), and the predicted x, y off contact. A
     one-step prediction that reaches the real force while the open-loop rollout's does not
     (`rollout`) points at the dynamics drifting off contact, not at the observation model."""
-    run = Run.resume(run_dir)
-    params, rest, task = run.state.params, jnp.asarray(run.rest_obs), run.config.task
-    run.close()
+    params, rest, task = trained_model(run_dir)
     n = params.config.latent_dim
     prop, acts, real, beliefs, _ = hand_episodes(params, rest, task, episodes)
     predicted_obs = jax.jit(jax.vmap(lambda b, a: params.emission(F.predict(params, b, a).mean[:n])[0], in_axes=(0, 0)))
@@ -184,9 +188,7 @@ def own(run_dir: str) -> None:
     from activetouch.plots import latest_episode_file
     from activetouch.render import EPISODE_PARAM_PREFIX
 
-    run = Run.resume(run_dir)
-    params, task = run.state.params, run.config.task
-    run.close()
+    params, _, task = trained_model(run_dir)
     path = latest_episode_file(run_dir)
     saved = np.load(path)
     drawn = {k[len(EPISODE_PARAM_PREFIX):]: saved[k] for k in saved.files if k.startswith(EPISODE_PARAM_PREFIX)}

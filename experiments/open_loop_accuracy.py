@@ -1,5 +1,5 @@
-"""Does the open-loop term teach the learned model to FORESEE the informative contact? Offline,
-on one fixed data set, one model per open-loop weight.
+"""Does an open-loop loss term teach the learned model to FORESEE the informative contact? Offline,
+on one fixed data set, one model per weight of the term.
 
 The planner scores a candidate by the belief it simulates open loop (`belief_rollout`): it can
 prefer the informative motion only if the simulated sigma after that motion is lower than after
@@ -102,9 +102,11 @@ def main(argv=None) -> None:
     for name, ep in {"training": train, **held_out}.items():
         if not ep.finite.all():
             raise SystemExit(f"{(~ep.finite).sum()} {name} episodes hold NaN/inf")
+    # The weights change only the loss: every model starts from the same weights and stored beliefs.
+    params = init_params(jax.random.key(args.seed), configs[args.weights[0]].model)
+    initial_dataset = make_dataset(params, train.obs, train.actions, train.prop)
     for weight, config in configs.items():
-        params = init_params(jax.random.key(args.seed), config.model)
-        dataset = make_dataset(params, train.obs, train.actions, train.prop)
+        dataset = initial_dataset
         state, key, start = init_train_state(params, config.train), jax.random.key(args.seed + 1), time.time()
         for epoch in range(1, args.epochs + 1):
             key, k = jax.random.split(key)

@@ -169,9 +169,9 @@ def test_zero_property_input_makes_the_untrained_filter_claim_no_information():
 
 @pytest.mark.fast
 def test_action_scale_divides_the_action_the_dynamics_and_process_noise_see():
-    """ModelConfig.action_scale c: every dynamics entry point (f, its Jacobians, Sigma) of a model
-    with scale c at action a equals the same weights with scale 1 at a / c; the property
-    Jacobian is untouched."""
+    """ModelConfig.action_scale c: f, Sigma and the Jacobians (plain and transposed) of a model
+    with scale c at action a equal the same weights' with scale 1 at a / c, the property
+    Jacobian F_m included."""
     plain = _perturbed(models.init_params(jax.random.key(0), ModelConfig(**SMALL)), jax.random.key(2))
     scaled = dataclasses.replace(plain, config=plain.config.replace(action_scale=0.05))
     s, m, a = _point(plain.config)
