@@ -10,7 +10,9 @@ the estimator: if a linear read-out of the forces already finds the property, th
 there; if it cannot, neither did the learned filter in our runs. A second read-out is made for
 pushing (mass, friction): the median horizontal force over the steps where the finger pushes
 and moves (`sliding_force`, from the observations alone), which a steady slide sets to mu m g
-whatever the push's direction.
+whatever the push's direction. A third read-out is an oracle: the same median over the steps where
+the cube's centre truly moves more than 1 mm (from the simulator's state, which the estimator
+never sees), a ceiling on what a push's forces hold when one knows when the cube slides.
 
     python experiments/property_information.py --tasks mass friction --episodes 400
     python experiments/property_information.py --tasks mass --motions hand --config env.push_delta_m=0.05
@@ -24,6 +26,9 @@ import numpy as np
 from random_reach import collect_episodes  # experiments/random_reach.py (this folder)
 
 from activetouch.collect import OBS_SCALE
+from envs_mjx.registry import make_task
+from envs_mjx.robot import RobotConfig, build_model
+from envs_mjx.tasks.base import joint_qpos_slice
 from activetouch.loop_config import apply_overrides
 from activetouch.presets import CPU_TASKS, cpu_config
 
@@ -68,6 +73,28 @@ def sliding_force(episodes, min_force_n: float = 2.0, min_speed_m: float = 0.001
     return np.c_[median, median ** 2, enough]
 
 
+def true_sliding_force(episodes, cube: slice, min_move_m: float = 0.001, min_steps: int = 3) -> np.ndarray:
+    """f64[B, 3]: the oracle of `sliding_force`: the median horizontal wrist force (N) over the
+    steps where the cube's centre (qpos[..., cube][..., :2], m) moves more than `min_move_m`
+    horizontally, its square, and whether there were at least `min_steps` such steps."""
+    force = np.linalg.norm(wrist_readings(episodes)[..., :2], axis=-1)  # [B, T]
+    xy = episodes.qpos[..., cube][..., :2].astype(np.float64)  # [B, T+1, 2]
+    sliding = np.linalg.norm(np.diff(xy, axis=1), axis=-1) > min_move_m
+    enough = sliding.sum(1) >= min_steps
+    median = np.array([np.median(f[s]) if ok else 0.0 for f, s, ok in zip(force, sliding, enough)])
+    return np.c_[median, median ** 2, enough]
+
+
+def cube_qpos(task: str, overrides) -> slice | None:
+    """qpos slice of the task's free cube (`cube_joint`; mass, friction), None where it has none."""
+    config = apply_overrides(cpu_config(task, "hand", 0), list(overrides))
+    model, _ = build_model(make_task(task, **config.env_overrides()), RobotConfig())
+    try:
+        return joint_qpos_slice(model, "cube_joint")
+    except ValueError:
+        return None
+
+
 def cross_validated_mae(x: np.ndarray, y: np.ndarray, low: float, high: float, folds: int = 5) -> float:
     """Mean |prediction - y| of a linear least-squares fit, each fold predicted by the others,
     predictions clipped to [low, high]."""
@@ -93,9 +120,10 @@ def main(argv=None) -> None:
     for task in args.tasks:  # bad overrides fail here, before anything is collected
         apply_overrides(cpu_config(task, "hand", args.seed), args.config)
     print("| task | motion | informative contact | MAE / range, all episodes | MAE / range, informative ones "
-          "| sliding-force read-out (episodes with a push) |")
-    print("|---|---|---|---|---|---|")
+          "| sliding-force read-out (episodes with a push) | oracle sliding force: all episodes, those the cube slid in (their fraction) |")
+    print("|---|---|---|---|---|---|---|")
     for task in args.tasks:
+        cube = cube_qpos(task, args.config)
         for motion in args.motions:
             method, plan_changes = MOTIONS[motion]
             ep = collect_episodes(task, method, plan_changes, args.episodes, args.seed, args.config)
@@ -110,8 +138,15 @@ def main(argv=None) -> None:
             slide = sliding_force(ep)[ok]
             pushed = slide[:, 2] > 0
             sliding = f"{cross_validated_mae(slide, y, low, high) / width:.3f} ({pushed.mean():.2f})"
+            oracle = "-"
+            if cube is not None:
+                true_slide = true_sliding_force(ep, cube)[ok]
+                slid = true_slide[:, 2] > 0
+                oracle = f"{cross_validated_mae(true_slide, y, low, high) / width:.3f}"
+                if slid.sum() >= 20:
+                    oracle += f", {cross_validated_mae(true_slide[slid], y[slid], low, high) / width:.3f} ({slid.mean():.2f})"
             print(f"| {task} | {motion} | {rate} | {cross_validated_mae(x, y, low, high) / width:.3f} | {inside} "
-                  f"| {sliding} |", flush=True)
+                  f"| {sliding} | {oracle} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -33,3 +33,24 @@ def test_sliding_force_reads_the_push_and_ignores_still_contact():
     out = property_information.sliding_force(ep)
     np.testing.assert_allclose(out[0], [7.0, 49.0, 1.0], rtol=1e-5)  # pushed while moving
     np.testing.assert_array_equal(out[1:], 0.0)  # pressed without moving; moved without force
+
+
+@pytest.mark.fast
+def test_true_sliding_force_reads_the_steps_the_cube_moves():
+    T = 20
+    push = np.r_[np.zeros(5), np.full(10, 7.0), np.full(5, 3.0)]  # 3 N after the cube stops
+    ep = _episodes([push, push], [np.zeros(T), np.zeros(T)])  # the tip's speed plays no part
+    cube_x = np.zeros((2, T + 1))
+    cube_x[0, 6:16] = np.cumsum(np.full(10, 0.002))  # cube 0 slides 2 mm per step for 10 steps
+    cube_x[0, 16:] = cube_x[0, 15]
+    cube_x[1, 1:] = np.cumsum(np.full(T, 0.0005))  # cube 1 creeps 0.5 mm per step: not sliding
+    ep.qpos = np.zeros((2, T + 1, 14), np.float32)
+    ep.qpos[..., 7] = cube_x
+    out = property_information.true_sliding_force(ep, slice(7, 14))
+    np.testing.assert_allclose(out[0], [7.0, 49.0, 1.0], rtol=1e-5)
+    np.testing.assert_array_equal(out[1], 0.0)
+
+
+def test_cube_qpos_finds_the_cube_of_pushing_tasks_only():
+    assert property_information.cube_qpos("mass", []) == slice(7, 14)
+    assert property_information.cube_qpos("height", []) is None
