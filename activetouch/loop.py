@@ -139,20 +139,22 @@ class Run:
 
     @property
     def explore_collector(self) -> Collector:
-        """The random controller's collector for the first `explore_steps` of a planning run."""
+        """The exploring controller's (`explore_method`) collector for the first `explore_steps` of a
+        planning run."""
         if self._explore_collector is None:
-            self._explore_collector = Collector(dataclasses.replace(self.config, method="random"), self.config.batch,
+            method = self.config.explore_method
+            self._explore_collector = Collector(dataclasses.replace(self.config, method=method), self.config.batch,
                                                 self.rest_obs)
         return self._explore_collector
 
     @property
     def mixed_collectors(self) -> tuple[Collector, Collector]:
-        """(planner, random) collectors of a planning run's later iterations: batch - explore_episodes
-        and explore_episodes episodes."""
+        """(planner, exploring controller) collectors of a planning run's later iterations: batch -
+        explore_episodes and explore_episodes episodes."""
         if self._mixed is None:
             cfg, k = self.config, self.config.explore_episodes
             self._mixed = (Collector(cfg, cfg.batch - k, self.rest_obs),
-                           Collector(dataclasses.replace(cfg, method="random"), k, self.rest_obs))
+                           Collector(dataclasses.replace(cfg, method=cfg.explore_method), k, self.rest_obs))
         return self._mixed
 
     def _collect(self, key) -> tuple[Episodes, str]:
@@ -162,9 +164,10 @@ class Run:
         if cfg.method != "mpc" or (cfg.explore_episodes == 0 and c.env_steps >= cfg.explore_steps):
             return self.collector(params, key), cfg.method
         if c.env_steps < cfg.explore_steps:
-            return self.explore_collector(params, key), "random"
+            return self.explore_collector(params, key), cfg.explore_method
         planner, random = self.mixed_collectors
-        return Episodes.concatenate([planner(params, key), random(params, jax.random.fold_in(key, 1))]), "mpc+random"
+        return Episodes.concatenate([planner(params, key), random(params, jax.random.fold_in(key, 1))]), \
+            f"mpc+{cfg.explore_method}"
 
     @property
     def eval_collector(self) -> Collector:

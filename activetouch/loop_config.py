@@ -56,6 +56,10 @@ class LoopConfig:
     # states the planner avoids and learns where its information claims are wrong (beyond the
     # paper; 0 = the paper). Evaluations always use the planner alone.
     explore_episodes: int = 0
+    # Who collects those exploration episodes: "random" (the method), or "hand", a DIAGNOSTIC that
+    # is not a method: the hand-engineered policy codes the informative behaviour, so a run with it
+    # asks only whether the model and planner learn to seek that behaviour once the data hold it.
+    explore_method: str = "random"
     # mpc: CEM rounds (PlanConfig.cem_iterations) of the planner in the evaluations, periodic and
     # final, while the training episodes keep plan.cem_iterations (beyond the paper, whose planner
     # is the same everywhere; None = the paper). CEM re-evaluating a trained model helped it, while
@@ -84,6 +88,8 @@ class LoopConfig:
         if not (isinstance(self.explore_episodes, int) and 0 <= self.explore_episodes < self.batch):
             raise ValueError(f"LoopConfig.explore_episodes must be an int in [0, batch={self.batch}), "
                              f"got {self.explore_episodes!r}")
+        if self.explore_method not in ("random", "hand"):
+            raise ValueError(f"LoopConfig.explore_method must be 'random' or 'hand', got {self.explore_method!r}")
         if self.eval_cem_iterations is not None and not (
                 isinstance(self.eval_cem_iterations, int) and not isinstance(self.eval_cem_iterations, bool)
                 and self.eval_cem_iterations >= 0):

@@ -19,8 +19,8 @@ property sigma, physical units), coverage_2sigma (calibration: the fraction of e
 final |estimate - truth| <= 2 final sigma; 0.954 for a calibrated Gaussian, lower when the
 filter is overconfident), collect_contact_rate (the same rate over this iteration's
 training episodes; None on the row before training) and collect_method (the controller that
-collected them: the run's method, "random" during LoopConfig.explore_steps, "mpc+random" with
-LoopConfig.explore_episodes).
+collected them: the run's method, LoopConfig.explore_method ("random" by default) during
+LoopConfig.explore_steps, "mpc+random" (or "mpc+hand") with LoopConfig.explore_episodes).
 NaN rule: episodes with a NaN/inf anywhere are counted in *_nan_episodes and excluded from
 mae/mae_std/mae_curve/nll and from training.
 """

@@ -138,6 +138,17 @@ def test_a_run_is_deterministic_on_one_machine(tmp_path):
     assert all(r["contact_rate"] is not None and r["final_sigma"] > 0 for r in rows[0])
 
 
+@pytest.mark.slow  # ~40 s; a diagnostic option
+def test_hand_exploration_collects_the_exploration_episodes_with_the_hand_policy(tmp_path):
+    """explore_method="hand" (a diagnostic): the exploration steps and episodes are the hand
+    policy's, the planner's the rest, and the rows say so."""
+    config = dataclasses.replace(TINY, steps=60, explore_steps=30, explore_episodes=1, explore_method="hand")
+    run = Run.create(config, str(tmp_path / "hand"))
+    rows = run.train(progress=False)
+    run.close()
+    assert [r["collect_method"] for r in rows[1:]] == ["hand", "mpc+hand"]
+
+
 @pytest.mark.slow  # ~55 s; the default suite runs the loop on the height task
 @pytest.mark.parametrize("task", ["mass", "toppling"])
 def test_the_loop_runs_on_the_other_tasks(task, tmp_path):
@@ -172,7 +183,8 @@ def test_overrides_parse_types_and_name_the_bad_field():
                        ("batch=x", "batch"), ("plan.horizon=0", "horizon"), ("plan.num_candidates=0", "num_candidates"),
                        ("steps=-1", "steps"), ("task=cube", "task"), ("model=3", "model"),
                        ("buffer_episodes=2", "buffer_episodes=2 must hold"),
-                       ("eval_cem_iterations=-1", "eval_cem_iterations"), ("eval_cem_iterations=x", "eval_cem_iterations")]:
+                       ("eval_cem_iterations=-1", "eval_cem_iterations"), ("eval_cem_iterations=x", "eval_cem_iterations"),
+                       ("explore_method=mpc", "explore_method")]:
         with pytest.raises(ValueError, match=field):
             apply_overrides(TINY, [bad])
     assert config_from_dict(LoopConfig, config_to_dict(c)) == c
