@@ -165,8 +165,8 @@ class Run:
             return self.collector(params, key), cfg.method
         if c.env_steps < cfg.explore_steps:
             return self.explore_collector(params, key), cfg.explore_method
-        planner, random = self.mixed_collectors
-        return Episodes.concatenate([planner(params, key), random(params, jax.random.fold_in(key, 1))]), \
+        planner, explorer = self.mixed_collectors
+        return Episodes.concatenate([planner(params, key), explorer(params, jax.random.fold_in(key, 1))]), \
             f"mpc+{cfg.explore_method}"
 
     @property

@@ -26,11 +26,11 @@ import numpy as np
 from random_reach import collect_episodes  # experiments/random_reach.py (this folder)
 
 from activetouch.collect import OBS_SCALE
+from activetouch.loop_config import apply_overrides
+from activetouch.presets import CPU_TASKS, cpu_config
 from envs_mjx.registry import make_task
 from envs_mjx.robot import RobotConfig, build_model
 from envs_mjx.tasks.base import joint_qpos_slice
-from activetouch.loop_config import apply_overrides
-from activetouch.presets import CPU_TASKS, cpu_config
 
 MOTIONS = {
     "hand": ("hand", {}),
@@ -61,28 +61,35 @@ def summaries(episodes) -> np.ndarray:
     return np.concatenate([x, x ** 2], 1)
 
 
+def horizontal_force(episodes) -> np.ndarray:
+    """f64[B, T]: the norm of the horizontal wrist force (N) after each action."""
+    return np.linalg.norm(wrist_readings(episodes)[..., :2], axis=-1)
+
+
+def median_over(values: np.ndarray, steps: np.ndarray, min_steps: int) -> np.ndarray:
+    """f64[B, 3]: per row of values f[B, T], the median over the steps bool[B, T] (0 where fewer
+    than `min_steps`), its square, and whether there were enough steps."""
+    enough = steps.sum(1) >= min_steps
+    median = np.array([np.median(v[s]) if ok else 0.0 for v, s, ok in zip(values, steps, enough)])
+    return np.c_[median, median ** 2, enough]
+
+
 def sliding_force(episodes, min_force_n: float = 2.0, min_speed_m: float = 0.001, min_steps: int = 3) -> np.ndarray:
     """f64[B, 3]: per episode, the median horizontal wrist force (N) over the steps where it
     exceeds `min_force_n` while the tip moves more than `min_speed_m` per step horizontally (0
     where fewer than `min_steps` such steps), its square, and whether there were enough steps."""
-    force = np.linalg.norm(wrist_readings(episodes)[..., :2], axis=-1)  # [B, T]
+    force = horizontal_force(episodes)
     speed = np.linalg.norm(np.diff(episodes.tip[..., :2].astype(np.float64), axis=1), axis=-1)  # [B, T]
-    pushing = (force > min_force_n) & (speed > min_speed_m)
-    enough = pushing.sum(1) >= min_steps
-    median = np.array([np.median(f[p]) if ok else 0.0 for f, p, ok in zip(force, pushing, enough)])
-    return np.c_[median, median ** 2, enough]
+    return median_over(force, (force > min_force_n) & (speed > min_speed_m), min_steps)
 
 
 def true_sliding_force(episodes, cube: slice, min_move_m: float = 0.001, min_steps: int = 3) -> np.ndarray:
     """f64[B, 3]: the oracle of `sliding_force`: the median horizontal wrist force (N) over the
     steps where the cube's centre (qpos[..., cube][..., :2], m) moves more than `min_move_m`
     horizontally, its square, and whether there were at least `min_steps` such steps."""
-    force = np.linalg.norm(wrist_readings(episodes)[..., :2], axis=-1)  # [B, T]
     xy = episodes.qpos[..., cube][..., :2].astype(np.float64)  # [B, T+1, 2]
-    sliding = np.linalg.norm(np.diff(xy, axis=1), axis=-1) > min_move_m
-    enough = sliding.sum(1) >= min_steps
-    median = np.array([np.median(f[s]) if ok else 0.0 for f, s, ok in zip(force, sliding, enough)])
-    return np.c_[median, median ** 2, enough]
+    return median_over(horizontal_force(episodes), np.linalg.norm(np.diff(xy, axis=1), axis=-1) > min_move_m,
+                       min_steps)
 
 
 def cube_qpos(task: str, overrides) -> slice | None:
