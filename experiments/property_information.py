@@ -92,10 +92,10 @@ def true_sliding_force(episodes, cube: slice, min_move_m: float = 0.001, min_ste
                        min_steps)
 
 
-def cube_qpos(task: str, overrides) -> slice | None:
-    """qpos slice of the task's free cube (`cube_joint`; mass, friction), None where it has none."""
-    config = apply_overrides(cpu_config(task, "hand", 0), list(overrides))
-    model, _ = build_model(make_task(task, **config.env_overrides()), RobotConfig())
+def cube_qpos(config) -> slice | None:
+    """qpos slice of the free cube (`cube_joint`; mass, friction) of `config`'s task (a
+    LoopConfig, its env overrides applied), None where the task has none."""
+    model, _ = build_model(make_task(config.task, **config.env_overrides()), RobotConfig())
     try:
         return joint_qpos_slice(model, "cube_joint")
     except ValueError:
@@ -124,20 +124,20 @@ def main(argv=None) -> None:
     p.add_argument("--config", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field of every config, e.g. env.push_delta_m=0.05 (repeatable)")
     args = p.parse_args(argv)
-    for task in args.tasks:  # bad overrides fail here, before anything is collected
-        apply_overrides(cpu_config(task, "hand", args.seed), args.config)
+    # bad overrides fail here, before anything is collected
+    configs = {task: apply_overrides(cpu_config(task, "hand", args.seed), args.config) for task in args.tasks}
     print("| task | motion | informative contact | MAE / range, all episodes | MAE / range, informative ones "
           "| sliding-force read-out (episodes with a push) | oracle sliding force: all episodes, those the cube slid in (their fraction) |")
     print("|---|---|---|---|---|---|---|")
-    for task in args.tasks:
-        cube = cube_qpos(task, args.config)
+    for task, config in configs.items():
+        cube = cube_qpos(config)
+        low, high = config.task_config().property_range
+        width = high - low
         for motion in args.motions:
             method, plan_changes = MOTIONS[motion]
             ep = collect_episodes(task, method, plan_changes, args.episodes, args.seed, args.config)
             ok = ep.finite
             x, y = summaries(ep)[ok], ep.prop[ok].astype(np.float64)
-            low, high = apply_overrides(cpu_config(task, "hand", 0), args.config).task_config().property_range
-            width = high - low
             hit = None if ep.informative is None else ep.informative[ok]
             rate = "-" if hit is None else f"{hit.mean():.2f}"
             inside = "-" if hit is None or hit.sum() < 20 else \

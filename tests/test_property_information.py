@@ -52,5 +52,7 @@ def test_true_sliding_force_reads_the_steps_the_cube_moves():
 
 
 def test_cube_qpos_finds_the_cube_of_pushing_tasks_only():
-    assert property_information.cube_qpos("mass", []) == slice(7, 14)
-    assert property_information.cube_qpos("height", []) is None
+    from activetouch.presets import cpu_config
+
+    assert property_information.cube_qpos(cpu_config("mass", "hand", 0)) == slice(7, 14)
+    assert property_information.cube_qpos(cpu_config("height", "hand", 0)) is None
