@@ -17,6 +17,8 @@ import os
 import shutil
 import time
 
+import numpy as np
+
 from activetouch.presets import demo_config  # noqa: F401  (the demo's config, re-exported)
 
 
@@ -39,6 +41,25 @@ def gap_in_se(a: dict, b: dict) -> float:
     return (b["mae"] - a["mae"]) / (a["mae_se"] ** 2 + b["mae_se"] ** 2) ** 0.5
 
 
+def paired_gap(a: dict, b: dict) -> tuple[float, float] | None:
+    """Mean and standard error over the episodes of |error of b| - |error of a| (physical units;
+    > 0: a is below b), from two final evaluations' per-episode `truth` and `estimate` lists
+    (final_evaluation), over the episodes finite in both; None when either lacks them. The same
+    properties make the errors of one episode correlated, so this SE is the paired design's,
+    usually below sqrt(a.mae_se^2 + b.mae_se^2). Raises ValueError when the truths differ (not
+    the same episodes)."""
+    if "estimate" not in a or "estimate" not in b:
+        return None
+    truth = np.asarray(a["truth"], np.float64)
+    if truth.shape != np.shape(b["truth"]) or not np.allclose(truth, b["truth"], rtol=0, atol=1e-6):
+        raise ValueError("paired_gap: the two evaluations' episodes have different properties")
+    err = [np.abs(np.asarray([np.nan if e is None else e for e in r["estimate"]], np.float64) - truth) for r in (a, b)]
+    d = (err[1] - err[0])[np.isfinite(err[0]) & np.isfinite(err[1])]
+    if d.size < 2:
+        raise ValueError(f"paired_gap: {d.size} episodes finite in both evaluations")
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(d.size))
+
+
 def _final_line(finals: dict) -> str:
     m, r = finals["mpc"], finals["random"]
     gap = gap_in_se(m, r)
@@ -55,8 +76,10 @@ def final_evaluation(run, episodes: int, return_episodes: bool = False):
     (LoopConfig.evaluation_config) on `episodes` episodes drawn
     from a key that depends only on the seed (the same properties for every method): a dict with
     mae, mae_std, mae_se (standard error of the mean), contact_rate, final_sigma, coverage_2sigma,
-    eval_nan_episodes, episodes; with return_episodes, (summary, the collected `collect.Episodes`,
-    the per-episode dict of `metrics.evaluate_episodes`: estimate, truth, finite, ...)."""
+    eval_nan_episodes, episodes, and per episode the truth and the final estimate (lists, physical
+    units; None for a non-finite episode), for paired_gap; with return_episodes, (summary, the
+    collected `collect.Episodes`, the per-episode dict of `metrics.evaluate_episodes`: estimate,
+    truth, finite, ...)."""
     import jax
 
     from activetouch.collect import Collector
@@ -73,9 +96,11 @@ def final_evaluation(run, episodes: int, return_episodes: bool = False):
         collector.close()
     ok = episodes - row["eval_nan_episodes"]
     se = row["mae_std"] / ok ** 0.5 if ok > 1 else float("nan")
+    estimate = [float(e) if f else None for e, f in zip(per_episode["estimate"], per_episode["finite"])]
     summary = {"mae": row["mae"], "mae_std": row["mae_std"], "mae_se": se, "contact_rate": row["contact_rate"],
                "final_sigma": row["final_sigma"], "coverage_2sigma": row["coverage_2sigma"],
-               "eval_nan_episodes": row["eval_nan_episodes"], "episodes": episodes}
+               "eval_nan_episodes": row["eval_nan_episodes"], "episodes": episodes,
+               "truth": [float(t) for t in per_episode["truth"]], "estimate": estimate}
     return (summary, collected, per_episode) if return_episodes else summary
 
 

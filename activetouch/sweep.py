@@ -28,13 +28,13 @@ import time
 
 import numpy as np
 
-from activetouch.demo import gap_in_se
+from activetouch.demo import gap_in_se, paired_gap
 from envs_mjx.tasks.base import get_task_class
 
 DEFAULT_OUT = os.path.join("experiments", "results", "cpu")
 DEFAULT_RUNS = os.path.join("runs", "sweep")
 FINAL_KEYS = ("mae", "mae_se", "mae_std", "episodes", "eval_nan_episodes", "contact_rate", "final_sigma",
-              "coverage_2sigma")
+              "coverage_2sigma", "truth", "estimate")  # the last two per episode, for demo.paired_gap
 
 
 def combination_dir(root: str, task: str, method: str, seed: int) -> str:
@@ -96,7 +96,8 @@ def summary_markdown(finals: list[dict]) -> str:
     """A table per task: per method the MAE over seeds (mean and per seed, +- its 100-episode
     standard error), the informative-contact rate, the non-finite episodes per seed (left out
     of that run's MAE) and wall time; per seed, MPC's gap to random
-    in standard errors and its ratio to hand."""
+    in standard errors (and paired over the episodes, where both final.json hold them:
+    demo.paired_gap) and its ratio to hand."""
     lines = []
     by_task: dict = {}
     for f in finals:
@@ -125,7 +126,10 @@ def summary_markdown(finals: list[dict]) -> str:
         for seed in sorted(mpc):
             parts = [f"seed {seed}:"]
             if seed in methods.get("random", {}):
-                parts.append(f"mpc below random by {gap_in_se(mpc[seed], methods['random'][seed]):+.1f} SE")
+                rnd = methods["random"][seed]
+                paired = paired_gap(mpc[seed], rnd)  # None for final.json files without per-episode rows
+                parts.append(f"mpc below random by {gap_in_se(mpc[seed], rnd):+.1f} SE"
+                             + ("" if paired is None else f" (paired over the episodes: {paired[0] / paired[1]:+.1f} SE)"))
             if seed in methods.get("hand", {}):
                 parts.append(f"mpc / hand = {mpc[seed]['mae'] / methods['hand'][seed]['mae']:.2f}")
             if len(parts) > 1:

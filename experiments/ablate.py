@@ -10,7 +10,8 @@ the README's 16k variants table).
 
 Prints one JSON line: the overrides, the final mae, mae_se, contact_rate, final_sigma,
 coverage_2sigma (the fraction of final errors within 2 sigma), eval_nan_episodes (final episodes
-with a NaN/inf, left out of every statistic and counted here), the wall seconds (training,
+with a NaN/inf, left out of every statistic and counted here), each final episode's truth and
+estimate (lists, for a paired comparison: compare_finals.py), the wall seconds (training,
 summed over resumes, and the final evaluation), and the per-evaluation (env_steps, mae,
 contact_rate) of the run. Run directories go to --runs (default runs/ablate/<name>); the same
 command resumes an interrupted run from its last checkpoint.
@@ -54,7 +55,7 @@ def main() -> None:
     run.close()
     print(json.dumps({"task": args.task, "method": args.method, "seed": args.seed, "overrides": args.config,
                       **{k: final[k] for k in ("mae", "mae_se", "contact_rate", "final_sigma",
-                                                    "coverage_2sigma", "eval_nan_episodes", "episodes")},
+                                                    "coverage_2sigma", "eval_nan_episodes", "episodes", "truth", "estimate")},
                       "wall_s": round(wall_s, 1),
                       "curve": [(r["env_steps"], r["mae"], r["contact_rate"]) for r in read_metrics(run.out_dir)]}))
 

@@ -10,7 +10,11 @@ file, e.g. a row of `experiments/planner_variants.py`. Runs are paired by seed (
 final episodes have the same properties for every method). Prints a markdown table: per seed, how
 far A lies below B in standard errors, (B - A) / sqrt(se_A^2 + se_B^2), and the ratio to
 --hand's MAE when given; then the mean over the seeds of B - A with its standard error
-sqrt(sum of se^2) / n, which pools the 100 x n episodes.
+sqrt(sum of se^2) / n, which pools the 100 x n episodes. Where both rows of a seed hold each
+episode's truth and estimate (the rows written since 2026-12-21), a second gap is paired over the
+episodes: the mean of |error of B| - |error of A| over its standard error (the same properties
+make one episode's errors correlated, so this is the paired design's test; "-" where a row lacks
+them), pooled the same way when every seed has it.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import argparse
 import json
 import math
 
-from activetouch.demo import gap_in_se
+from activetouch.demo import gap_in_se, paired_gap
 
 
 def load_row(path: str) -> dict:
@@ -54,12 +58,20 @@ def table(a: dict[int, dict], b: dict[int, dict], hand: dict[int, dict]) -> str:
     missing = [s for s in seeds if s not in b or (hand and s not in hand)]
     if missing:
         raise SystemExit(f"compare_finals: seeds {missing} of --a have no run in --b or --hand")
-    rows = ["| seed | A: MAE +- SE | B: MAE +- SE | A below B | A / hand | contact A / B |",
-            "|---|---|---|---|---|---|"]
+    paired = {}
+    for s in seeds:
+        try:
+            paired[s] = paired_gap(a[s], b[s])
+        except ValueError as e:
+            raise SystemExit(f"compare_finals: seed {s}: {e}") from None
+    rows = ["| seed | A: MAE +- SE | B: MAE +- SE | A below B | paired: B - A over the episodes | A / hand "
+            "| contact A / B |", "|---|---|---|---|---|---|---|"]
     for s in seeds:
         ratio = f"{a[s]['mae'] / hand[s]['mae']:.1f}" if hand else ""
+        gap, se = paired[s] or (None, None)
+        pair = "-" if gap is None else f"{gap:.4f} +- {se:.4f} ({gap / se:+.1f} SE)"
         rows.append(f"| {s} | {a[s]['mae']:.4f} +- {a[s]['mae_se']:.4f} | {b[s]['mae']:.4f} +- {b[s]['mae_se']:.4f} "
-                    f"| {gap_in_se(a[s], b[s]):+.1f} SE | {ratio} "
+                    f"| {gap_in_se(a[s], b[s]):+.1f} SE | {pair} | {ratio} "
                     f"| {a[s]['contact_rate']:.0%} / {b[s]['contact_rate']:.0%} |")
     n = len(seeds)
     diff = sum(b[s]["mae"] - a[s]["mae"] for s in seeds) / n
@@ -68,6 +80,10 @@ def table(a: dict[int, dict], b: dict[int, dict], hand: dict[int, dict]) -> str:
     mean_b = sum(b[s]["mae"] for s in seeds) / n
     rows.append(f"\nmean over {n} seeds: A {mean_a:.4f}, B {mean_b:.4f}; B - A = {diff:.4f} +- {se:.4f} "
                 f"({diff / se:+.1f} SE)")
+    if all(p is not None for p in paired.values()):
+        p_diff = sum(paired[s][0] for s in seeds) / n
+        p_se = math.sqrt(sum(paired[s][1] ** 2 for s in seeds)) / n
+        rows.append(f"paired over the episodes: B - A = {p_diff:.4f} +- {p_se:.4f} ({p_diff / p_se:+.1f} SE)")
     return "\n".join(rows)
 
 

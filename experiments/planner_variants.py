@@ -15,7 +15,8 @@ episodes of |error of the run's config| - |error of the variant|.
 Prints one JSON line per row: the task, the seed, the overrides, mae, mae_se, contact_rate, the
 MAE of the episodes with and without the informative contact (Task.informative_contact),
 final_sigma, the paired gain (physical units; > 0: the variant's estimates are better) and its
-standard error, wall s. `experiments/compare_finals.py FILE@N` compares row N with other runs.
+standard error, wall s, and each episode's truth and estimate. `experiments/compare_finals.py
+FILE@N` compares row N with other runs (paired over the episodes where both rows hold them).
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ def main(argv=None) -> None:
             print(json.dumps({"run": args.run_dir, "task": run.config.task, "seed": run.config.seed,
                               "overrides": overrides,
                               **{k: row[k] for k in ("mae", "mae_se", "contact_rate", "mae_contact", "mae_no_contact",
-                                                     "final_sigma", "eval_nan_episodes", "episodes", "wall_s")},
+                                                     "final_sigma", "eval_nan_episodes", "episodes", "wall_s", "truth", "estimate")},
                               "paired_gain": float(gain[ok].mean()),
                               "paired_gain_se": float(gain[ok].std(ddof=1) / np.sqrt(ok.sum())) if ok.sum() > 1 else None}),
                   flush=True)

@@ -43,3 +43,28 @@ def test_a_row_of_a_json_lines_file(tmp_path):
     (tmp_path / "old.jsonl").write_text(json.dumps({"mae": 0.01, "mae_se": 0.001}) + "\n")
     with pytest.raises(SystemExit, match="has no seed"):
         compare_finals.load_by_seed([f"{tmp_path / 'old.jsonl'}@0"])
+
+
+@pytest.mark.fast
+def test_paired_gap_over_the_episodes(tmp_path):
+    """Rows that hold each episode's truth and estimate get a paired gap: the mean of |e_B| - |e_A|
+    over its standard error; a row without them gets "-"; different truths are a one-line error."""
+    truth = [1.0, 1.2, 1.4, 1.6]
+    def row(name, seed, estimate, truth=truth):
+        err = [abs(e - t) for e, t in zip(estimate, truth)]
+        path = tmp_path / f"{name}{seed}.json"
+        path.write_text(json.dumps({"seed": seed, "mae": sum(err) / 4, "mae_se": 0.05, "contact_rate": 0.5,
+                                    "truth": truth, "estimate": estimate}))
+        return str(path)
+    a = compare_finals.load_by_seed([row("a", 0, [1.1, 1.2, 1.5, 1.6])])  # |e| 0.1, 0, 0.1, 0
+    b = compare_finals.load_by_seed([row("b", 0, [1.2, 1.3, 1.6, 1.9])])  # |e| 0.2, 0.1, 0.2, 0.3
+    text = compare_finals.table(a, b, {})
+    # mean 0.15, std (ddof 1) 0.1, SE 0.05 -> +3.0 SE; unpaired: 0.15 / sqrt(2 * 0.05^2) = +2.1 SE
+    assert "| +2.1 SE | 0.1500 +- 0.0500 (+3.0 SE) |" in text
+    assert "paired over the episodes: B - A = 0.1500 +- 0.0500 (+3.0 SE)" in text
+    plain = compare_finals.load_by_seed([_write(tmp_path, "c", 0, 0.2, 0.05)])
+    text = compare_finals.table(a, plain, {})
+    assert "| - |" in text and "paired over" not in text
+    other = compare_finals.load_by_seed([row("d", 0, [1.2, 1.3, 1.6, 1.9], truth=[1.0, 1.2, 1.4, 1.7])])
+    with pytest.raises(SystemExit, match="seed 0: paired_gap: .* different properties"):
+        compare_finals.table(a, other, {})

@@ -309,7 +309,7 @@ def test_eval_cem_iterations_change_the_evaluations_planner_only(tmp_path):
 def test_demo_final_evaluation_uses_the_same_episodes_for_every_method(tmp_path):
     """demo.final_evaluation: the requested episode count, the same true properties for two
     methods (a key of the seed only), and mae_se = mae_std / sqrt(episodes)."""
-    from activetouch.demo import final_evaluation
+    from activetouch.demo import final_evaluation, paired_gap
 
     out = {}
     for method in ("hand", "random"):
@@ -323,6 +323,12 @@ def test_demo_final_evaluation_uses_the_same_episodes_for_every_method(tmp_path)
     np.testing.assert_allclose(s_rnd["mae_se"], s_rnd["mae_std"] / np.sqrt(5))
     np.testing.assert_array_equal(per_hand["truth"], ep_hand.prop)  # the per-episode rows of these episodes
     np.testing.assert_allclose(np.mean(np.abs(per_hand["estimate"] - per_hand["truth"])), s_hand["mae"], rtol=1e-6)
+    # the summary carries them too (JSON lists, for paired_gap): the same truths for both methods
+    assert s_hand["truth"] == s_rnd["truth"] == [float(t) for t in ep_hand.prop]
+    np.testing.assert_allclose(np.mean(np.abs(np.subtract(s_hand["estimate"], s_hand["truth"]))), s_hand["mae"], rtol=1e-6)
+    gap, se = paired_gap(s_hand, s_rnd)
+    np.testing.assert_allclose(gap, s_rnd["mae"] - s_hand["mae"], rtol=1e-5)
+    assert se > 0
 
 
 def test_toppling_episodes_keep_the_drawn_object_and_the_render_uses_it(tmp_path):

@@ -27,6 +27,12 @@ def test_summary_gives_the_gap_to_random_in_standard_errors_and_the_ratio_to_han
     assert "| 1.00 | 0 | 100 |" in text  # no non-finite episodes
     nan_run = dict(_final("height", "mpc", 1, 0.012, 0.001), eval_nan_episodes=3)
     assert "| 0.50 | 0, 3 | 100 |" in sweep.summary_markdown(finals + [nan_run])  # reported per seed
+    # with per-episode rows (final.json since 2026-12-21) the verdict adds the paired gap
+    truth = [0.1, 0.2, 0.3]
+    finals[0].update(truth=truth, estimate=[0.11, 0.2, 0.31])  # |e| 0.01, 0, 0.01
+    finals[1].update(truth=truth, estimate=[0.12, 0.21, 0.34])  # |e| 0.02, 0.01, 0.04
+    # d = 0.01, 0.01, 0.03: mean 0.0167, SE 0.0067 -> +2.5
+    assert "mpc below random by +2.8 SE (paired over the episodes: +2.5 SE)" in sweep.summary_markdown(finals)
 
 
 def test_a_finished_combination_is_skipped(tmp_path):
