@@ -27,12 +27,12 @@ import time
 
 import numpy as np
 
-from activetouch.demo import final_evaluation
+from activetouch.demo import final_evaluation, paired_gap
 from activetouch.loop import Run
 from activetouch.loop_config import apply_overrides
 
 
-def evaluate(run: Run, overrides: list[str], episodes: int) -> tuple[dict, np.ndarray]:
+def evaluate(run: Run, overrides: list[str], episodes: int) -> dict:
     base = run.config
     run.config = apply_overrides(base, overrides)
     try:
@@ -45,7 +45,7 @@ def evaluate(run: Run, overrides: list[str], episodes: int) -> tuple[dict, np.nd
     hit = None if collected.informative is None else np.asarray(collected.informative, bool)
     split = {f"mae_{name}": float(np.nanmean(err[mask])) if mask is not None and mask.any() else None
              for name, mask in (("contact", hit), ("no_contact", None if hit is None else ~hit))}
-    return {**summary, **split, "wall_s": round(wall, 1)}, err
+    return {**summary, **split, "wall_s": round(wall, 1)}
 
 
 def main(argv=None) -> None:
@@ -66,17 +66,14 @@ def main(argv=None) -> None:
     try:
         reference = None
         for overrides in [[]] + variants:
-            row, err = evaluate(run, overrides, args.episodes)
-            if reference is None:
-                reference = err
-            gain = reference - err
-            ok = np.isfinite(gain)
+            row = evaluate(run, overrides, args.episodes)
+            reference = reference or row
+            gain, gain_se = paired_gap(row, reference)  # ValueError if under 2 episodes are finite in both
             print(json.dumps({"run": args.run_dir, "task": run.config.task, "seed": run.config.seed,
                               "overrides": overrides,
                               **{k: row[k] for k in ("mae", "mae_se", "contact_rate", "mae_contact", "mae_no_contact",
                                                      "final_sigma", "eval_nan_episodes", "episodes", "wall_s", "truth", "estimate")},
-                              "paired_gain": float(gain[ok].mean()),
-                              "paired_gain_se": float(gain[ok].std(ddof=1) / np.sqrt(ok.sum())) if ok.sum() > 1 else None}),
+                              "paired_gain": gain, "paired_gain_se": gain_se}),
                   flush=True)
     finally:
         run.close()
