@@ -6,7 +6,7 @@ properties depend only on the seed (the same for every method of a seed).
 
 Writes, per combination, OUT/<task>/<method>/seed<k>/metrics.jsonl (the run's evaluation rows)
 and final.json (mae, mae_se, mae_std, episodes, contact_rate, final_sigma, coverage_2sigma,
-env_steps, wall_s);
+env_steps, wall_s, and `machine`: the CPU, XLA flags and versions, activetouch.machine.describe);
 then OUT/summary.md (a table per task, the verdicts against random and the ratio to hand) and
 OUT/<task>_curves.png (MAE and informative-contact rate vs env steps, a band over seeds).
 Checkpoints and episodes go to RUNS/<task>/<method>/seed<k> (not committed). A combination with
@@ -28,6 +28,7 @@ import time
 
 import numpy as np
 
+from activetouch import machine
 from activetouch.demo import gap_in_se, paired_gap
 from envs_mjx.tasks.base import get_task_class
 
@@ -76,7 +77,7 @@ def run_one(task: str, method: str, seed: int, out: str, runs: str, final_episod
     shutil.copyfile(run.metrics_path, os.path.join(result_dir, "metrics.jsonl"))
     out_row = {"task": task, "method": method, "seed": seed, **{k: final[k] for k in FINAL_KEYS},
                "env_steps": run.counters.env_steps, "wall_s": round(train_wall + final_s, 1),
-               "call_s": round(time.perf_counter() - t0, 1)}
+               "call_s": round(time.perf_counter() - t0, 1), "machine": machine.describe()}
     with open(final_json + ".tmp", "w") as f:
         json.dump(out_row, f, indent=1)
     os.replace(final_json + ".tmp", final_json)  # final.json appears only complete

@@ -12,9 +12,10 @@ Prints one JSON line: the overrides, the final mae, mae_se, contact_rate, final_
 coverage_2sigma (the fraction of final errors within 2 sigma), eval_nan_episodes (final episodes
 with a NaN/inf, left out of every statistic and counted here), each final episode's truth and
 estimate (lists, for a paired comparison: compare_finals.py), the wall seconds (training,
-summed over resumes, and the final evaluation), and the per-evaluation (env_steps, mae,
-contact_rate) of the run. Run directories go to --runs (default runs/ablate/<name>); the same
-command resumes an interrupted run from its last checkpoint.
+summed over resumes, and the final evaluation), the per-evaluation (env_steps, mae,
+contact_rate) of the run, and the machine (CPU, XLA flags, versions: activetouch.machine). Run
+directories go to --runs (default runs/ablate/<name>); the same command resumes an interrupted
+run from its last checkpoint.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import json
 import os
 import time
 
+from activetouch import machine
 from activetouch.demo import final_evaluation
 from activetouch.loop import Run
 from activetouch.loop_config import apply_overrides
@@ -57,7 +59,8 @@ def main() -> None:
                       **{k: final[k] for k in ("mae", "mae_se", "contact_rate", "final_sigma",
                                                     "coverage_2sigma", "eval_nan_episodes", "episodes", "truth", "estimate")},
                       "wall_s": round(wall_s, 1),
-                      "curve": [(r["env_steps"], r["mae"], r["contact_rate"]) for r in read_metrics(run.out_dir)]}))
+                      "curve": [(r["env_steps"], r["mae"], r["contact_rate"]) for r in read_metrics(run.out_dir)],
+                      "machine": machine.describe()}))
 
 
 if __name__ == "__main__":

@@ -14,7 +14,8 @@ sqrt(sum of se^2) / n, which pools the 100 x n episodes. Where both rows of a se
 episode's truth and estimate (the rows written since 2026-12-21), a second gap is paired over the
 episodes: the mean of |error of B| - |error of A| over its standard error (the same properties
 make one episode's errors correlated, so this is the paired design's test; "-" where a row lacks
-them), pooled the same way when every seed has it.
+them), pooled the same way when every seed has it. Rows that record their machine (written since
+2026-12-22: activetouch.machine) add a line naming the CPUs and XLA flags each side ran on.
 """
 
 from __future__ import annotations
@@ -87,13 +88,31 @@ def table(a: dict[int, dict], b: dict[int, dict], hand: dict[int, dict]) -> str:
     return "\n".join(rows)
 
 
+def _machine(run: dict) -> str:
+    m = run.get("machine")
+    if m is None:
+        return "not recorded"
+    return f"{m['cpu']} ({m['cpu_id']}, {m['isa']})" + (f" XLA_FLAGS={m['xla_flags']}" if m["xla_flags"] else "")
+
+
+def machines_line(a: dict[int, dict], b: dict[int, dict]) -> str | None:
+    """'machines: A on ..., B on ...' from the rows' `machine` (None when no row has one)."""
+    if not any("machine" in r for r in (*a.values(), *b.values())):
+        return None
+    side = {name: sorted({_machine(r) for r in runs.values()}) for name, runs in (("A", a), ("B", b))}
+    return "machines: " + "; ".join(f"{name} on {' / '.join(ms)}" for name, ms in side.items())
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--a", nargs="+", required=True, help="final-evaluation JSON files of method A")
     p.add_argument("--b", nargs="+", required=True, help="those of method B, the same seeds")
     p.add_argument("--hand", nargs="*", default=[], help="optional: the hand policy's, for the ratio")
     args = p.parse_args()
-    print(table(load_by_seed(args.a), load_by_seed(args.b), load_by_seed(args.hand) if args.hand else {}))
+    a, b = load_by_seed(args.a), load_by_seed(args.b)
+    print(table(a, b, load_by_seed(args.hand) if args.hand else {}))
+    if (line := machines_line(a, b)) is not None:
+        print(line)
 
 
 if __name__ == "__main__":

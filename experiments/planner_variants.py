@@ -15,8 +15,9 @@ episodes of |error of the run's config| - |error of the variant|.
 Prints one JSON line per row: the task, the seed, the overrides, mae, mae_se, contact_rate, the
 MAE of the episodes with and without the informative contact (Task.informative_contact),
 final_sigma, the paired gain (physical units; > 0: the variant's estimates are better) and its
-standard error, wall s, and each episode's truth and estimate. `experiments/compare_finals.py
-FILE@N` compares row N with other runs (paired over the episodes where both rows hold them).
+standard error, wall s, each episode's truth and estimate, and the machine (CPU, XLA flags,
+versions: activetouch.machine). `experiments/compare_finals.py FILE@N` compares row N with other
+runs (paired over the episodes where both rows hold them).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import time
 
 import numpy as np
 
+from activetouch import machine
 from activetouch.demo import final_evaluation, paired_gap
 from activetouch.loop import Run
 from activetouch.loop_config import apply_overrides
@@ -73,7 +75,7 @@ def main(argv=None) -> None:
                               "overrides": overrides,
                               **{k: row[k] for k in ("mae", "mae_se", "contact_rate", "mae_contact", "mae_no_contact",
                                                      "final_sigma", "eval_nan_episodes", "episodes", "wall_s", "truth", "estimate")},
-                              "paired_gain": gain, "paired_gain_se": gain_se}),
+                              "paired_gain": gain, "paired_gain_se": gain_se, "machine": machine.describe()}),
                   flush=True)
     finally:
         run.close()

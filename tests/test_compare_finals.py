@@ -68,3 +68,19 @@ def test_paired_gap_over_the_episodes(tmp_path):
     other = compare_finals.load_by_seed([row("d", 0, [1.2, 1.3, 1.6, 1.9], truth=[1.0, 1.2, 1.4, 1.7])])
     with pytest.raises(SystemExit, match="seed 0: paired_gap: .* different properties"):
         compare_finals.table(a, other, {})
+
+
+@pytest.mark.fast
+def test_machines_line_names_each_sides_cpus():
+    """Rows that record their machine (activetouch.machine.describe) get a line naming them."""
+    from activetouch import machine
+
+    here = machine.describe()
+    assert here["cores"] >= 1 and here["isa"] in ("avx512f", "avx2", "avx", "")
+    avx = dict(here, xla_flags="--xla_cpu_max_isa=AVX")
+    a = {0: {"machine": here}, 1: {"machine": here}}
+    assert compare_finals.machines_line({0: {}}, {0: {}}) is None  # older rows record none
+    line = compare_finals.machines_line(a, {0: {"machine": avx}, 1: {}})
+    assert line.startswith(f"machines: A on {here['cpu']} ({here['cpu_id']}, {here['isa']})")
+    assert line.endswith("; B on " + compare_finals._machine({"machine": avx}) + " / not recorded")
+    assert "XLA_FLAGS=--xla_cpu_max_isa=AVX / " in line
