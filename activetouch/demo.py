@@ -63,11 +63,13 @@ def paired_gap(a: dict, b: dict) -> tuple[float, float] | None:
 def _final_line(finals: dict) -> str:
     m, r = finals["mpc"], finals["random"]
     gap = gap_in_se(m, r)
+    paired, paired_se = paired_gap(m, r)
     verdict = "below" if m["mae"] < r["mae"] else "NOT below"
     nan = sum(f["eval_nan_episodes"] for f in finals.values())
     return (f"final evaluation, {m['episodes']} fresh episodes each: mpc {m['mae']:.4f} +- {m['mae_se']:.4f} m, "
             f"random + estimator {r['mae']:.4f} +- {r['mae_se']:.4f} m (mean +- standard error) -> mpc is "
-            f"{verdict} random ({gap:+.1f} standard errors){f'; {nan} non-finite episodes left out' if nan else ''}; "
+            f"{verdict} random ({gap:+.1f} standard errors; paired over the episodes: {paired / paired_se:+.1f})"
+            f"{f'; {nan} non-finite episodes left out' if nan else ''}; "
             f"episodes resting on the block's top: mpc {m['contact_rate']:.0%}, random {r['contact_rate']:.0%}")
 
 
