@@ -66,7 +66,7 @@ def main(argv=None) -> None:
             run.close()
             p.error(str(e))
     try:
-        reference = None
+        reference, measured_on = None, machine.describe()
         for overrides in [[]] + variants:
             row = evaluate(run, overrides, args.episodes)
             reference = reference or row
@@ -75,7 +75,7 @@ def main(argv=None) -> None:
                               "overrides": overrides,
                               **{k: row[k] for k in ("mae", "mae_se", "contact_rate", "mae_contact", "mae_no_contact",
                                                      "final_sigma", "eval_nan_episodes", "episodes", "wall_s", "truth", "estimate")},
-                              "paired_gain": gain, "paired_gain_se": gain_se, "machine": machine.describe()}),
+                              "paired_gain": gain, "paired_gain_se": gain_se, "machine": measured_on}),
                   flush=True)
     finally:
         run.close()

@@ -35,7 +35,6 @@ def test_summary_gives_the_gap_to_random_in_standard_errors_and_the_ratio_to_han
     assert "mpc below random by +2.8 SE (paired over the episodes: +2.5 SE)" in sweep.summary_markdown(finals)
 
 
-
 @pytest.mark.fast
 def test_demo_verdict_line_gives_the_unpaired_and_the_paired_gap():
     from activetouch.demo import _final_line
@@ -48,6 +47,7 @@ def test_demo_verdict_line_gives_the_unpaired_and_the_paired_gap():
     assert "mpc is below random (+2.8 standard errors; paired over the episodes: +2.5)" in line
     line = _final_line({"mpc": dict(rnd, mae=0.02), "random": dict(mpc, eval_nan_episodes=2)})
     assert "NOT below random (-7.1 standard errors; paired over the episodes: -2.5); 2 non-finite episodes left out" in line
+
 
 def test_a_finished_combination_is_skipped(tmp_path):
     d = tmp_path / "height" / "mpc" / "seed0"
