@@ -84,3 +84,26 @@ def test_machines_line_names_each_sides_cpus():
     assert line.startswith(f"machines: A on {here['cpu']} ({here['cpu_id']}, {here['isa']})")
     assert line.endswith("; B on " + compare_finals._machine({"machine": avx}) + " / not recorded")
     assert "XLA_FLAGS=--xla_cpu_max_isa=AVX / " in line
+
+
+@pytest.mark.fast
+def test_groups_of_draws_and_the_spread_over_them(tmp_path, capsys, monkeypatch):
+    """Several --a/--b groups (machines): each (group, seed) is a draw, and the last line takes the
+    draws as the sample, the standard error from their spread, and counts draws past 2 and 3 SE."""
+    g0 = [_write(tmp_path, "a", 0, 0.010, 0.001), _write(tmp_path, "b", 0, 0.020, 0.001)]  # +7.1 SE
+    (tmp_path / "m1").mkdir()
+    g1 = [_write(tmp_path / "m1", "a", 0, 0.014, 0.001), _write(tmp_path / "m1", "b", 0, 0.018, 0.001)]  # +2.8 SE
+    hand = _write(tmp_path, "h", 0, 0.002, 0.0001)
+    monkeypatch.setattr("sys.argv", ["compare_finals", "--a", g0[0], "--b", g0[1], "--a", g1[0], "--b", g1[1],
+                                     "--hand", hand])
+    compare_finals.main()
+    text = capsys.readouterr().out
+    assert "| 0/0 | 0.0100 +- 0.0010 | 0.0200 +- 0.0010 | +7.1 SE | - | 5.0 |" in text
+    assert "| 1/0 | 0.0140 +- 0.0010 | 0.0180 +- 0.0010 | +2.8 SE | - | 7.0 |" in text
+    # differences 0.010 and 0.004: mean 0.007, sd 0.00424, SE 0.003 -> t +2.3
+    assert ("across the 2 draws: B - A = 0.0070 +- 0.0030 (sd over the draws / sqrt(n); t +2.3); "
+            "draws >= 2 SE below B: 2 of 2, >= 3 SE: 1 of 2 (unpaired per draw)") in text
+    monkeypatch.setattr("sys.argv", ["compare_finals", "--a", g0[0], "--b", g0[1], "--a", g1[0]])
+    with pytest.raises(SystemExit):
+        compare_finals.main()
+    assert "2 --a groups need as many --b groups (got 1)" in capsys.readouterr().err

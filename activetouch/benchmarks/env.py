@@ -16,8 +16,9 @@ import time
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
+
+from activetouch import machine
 
 
 def add_arguments(parser) -> None:
@@ -28,13 +29,6 @@ def add_arguments(parser) -> None:
                         help="env steps per timed run (default: 200 for c, 10 for mjx)")
     parser.add_argument("--nthread", type=int, default=2, help="C backend threads")
     parser.add_argument("--repeats", type=int, default=3)
-
-
-def _versions() -> dict:
-    import mujoco.mjx  # noqa: F401
-
-    return {"python": platform.python_version(), "jax": jax.__version__, "mujoco": mujoco.__version__,
-            "numpy": np.__version__}
 
 
 def run(args) -> list[dict]:
@@ -101,6 +95,6 @@ def run(args) -> list[dict]:
         # CPU seconds of this process (all threads): robust to other jobs sharing the cores;
         # times the core count bounds what an idle machine would give
         "physics_steps_per_cpu_s": args.batch * steps * substeps / statistics.median(cpu_times), "seconds_per_run": dt, "compile_s": compile_s,
-        "bare_engine_physics_steps_per_s": bare_rate, "obs_finite": obs_ok, "device": device, "versions": _versions(),
+        "bare_engine_physics_steps_per_s": bare_rate, "obs_finite": obs_ok, "device": device, "versions": machine.describe(),
         "note": "mjx time includes the batched reset (one forward) besides the steps" if args.backend == "mjx" else "",
     }]

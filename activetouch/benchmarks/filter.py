@@ -14,12 +14,13 @@ Paper sizes by default (latent 128 + property, obs 13, action 3, 5 x 128 MLPs).
 from __future__ import annotations
 
 import os
-import platform
 import statistics
 import time
 
 import jax
 import jax.numpy as jnp
+
+from activetouch import machine
 
 
 def add_arguments(parser) -> None:
@@ -36,16 +37,8 @@ def add_arguments(parser) -> None:
 
 def _versions() -> dict:
     import distrax
-    import flax
-    import optax
 
-    return {
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "flax": flax.__version__,
-        "optax": optax.__version__,
-        "distrax": distrax.__version__,
-    }
+    return {**machine.describe(), "distrax": distrax.__version__}
 
 
 def _device() -> dict:

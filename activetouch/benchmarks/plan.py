@@ -13,13 +13,14 @@ Extras: --realtime-ms X searches the largest K whose median plan time is <= X ms
 from __future__ import annotations
 
 import os
-import platform
 import statistics
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from activetouch import machine
 
 
 def add_arguments(parser) -> None:
@@ -49,17 +50,9 @@ def add_arguments(parser) -> None:
 
 
 def _versions() -> dict:
-    import jaxlib
-
     dev = jax.devices()[0]
-    return {
-        "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
-        "num_devices": jax.device_count(),
-        "jax": jax.__version__,
-        "jaxlib": jaxlib.__version__,
-        "python": platform.python_version(),
-        "cpu_count": os.cpu_count(),
-    }
+    return {**machine.describe(), "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
+            "num_devices": jax.device_count(), "cpu_count": os.cpu_count()}
 
 
 def _setup(seed: int):

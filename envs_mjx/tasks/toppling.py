@@ -305,14 +305,23 @@ class TopplingTask(Task):
         """The finger made the object tip (tilt above TIPPED_TILT_DEG), or pushed it (it moved over 1 mm
         in an env step) with the fingertip centre both below and above the threshold h* = prop
         (tip f[B, T+1, 3] m, qpos f[B, T+1, nq])."""
-        q = np.asarray(qpos)
-        tipped = (np.asarray(object_tilt_rad(model, q)) > np.radians(TIPPED_TILT_DEG)).any(axis=1)
-        xy = q[..., joint_qpos_slice(model, FREE_JOINT)][..., :2]
-        moved = np.linalg.norm(np.diff(xy, axis=1), axis=-1) > 1e-3  # [B, T]: step t -> t+1
-        height = np.asarray(tip)[:, 1:, 2] - TABLE_TOP_Z  # the tip during that step's end
+        tipped, moved, height = pushes(model, tip, qpos)
         h = np.asarray(prop)[:, None]
         below, above = (moved & (height < h)).any(axis=1), (moved & (height > h)).any(axis=1)
         return tipped | (below & above)
+
+
+def pushes(model: mujoco.MjModel, tip, qpos) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the finger did to the object in each episode (tip f[B, T+1, 3] m, qpos f[B, T+1, nq]):
+    tipped bool[B] (its tilt passed TIPPED_TILT_DEG), moved bool[B, T] (it moved over 1 mm in env
+    step t -> t+1: a push) and height f[B, T] (the fingertip centre above the table at that step's
+    end, m)."""
+    q = np.asarray(qpos)
+    tipped = (np.asarray(object_tilt_rad(model, q)) > np.radians(TIPPED_TILT_DEG)).any(axis=1)
+    xy = q[..., joint_qpos_slice(model, FREE_JOINT)][..., :2]
+    moved = np.linalg.norm(np.diff(xy, axis=1), axis=-1) > 1e-3
+    height = np.asarray(tip)[:, 1:, 2] - TABLE_TOP_Z
+    return tipped, moved, height
 
 
 def object_tilt_rad(model: mujoco.MjModel, qpos) -> jax.Array:

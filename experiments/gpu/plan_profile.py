@@ -298,8 +298,7 @@ def versions_record() -> dict:
     from activetouch.benchmarks.plan import _versions
 
     rec = {"part": "versions", **_versions(), "activetouch": os.path.dirname(activetouch.__file__),
-           "devices": [str(d) for d in jax.devices()], "backend": jax.default_backend(),
-           "xla_flags": os.environ.get("XLA_FLAGS", "")}
+           "devices": [str(d) for d in jax.devices()], "backend": jax.default_backend()}
     return rec
 
 
