@@ -39,10 +39,13 @@ from activetouch.demo import gap_in_se, paired_gap
 def load_row(path: str) -> dict:
     """The JSON object in `path`, or line N of a JSON-lines file given as `path@N`."""
     name, _, line = path.rpartition("@") if "@" in path else (path, "", "")
-    with open(name) as f:
-        if not line:
-            return json.load(f)
-        rows = [json.loads(text) for text in f if text.strip()]
+    try:
+        with open(name) as f:
+            if not line:
+                return json.load(f)
+            rows = [json.loads(text) for text in f if text.strip()]
+    except OSError as e:
+        raise SystemExit(f"compare_finals: {path}: {e.strerror}") from None
     if not line.isdigit() or int(line) >= len(rows):
         raise SystemExit(f"compare_finals: {path}: {name} has lines 0-{len(rows) - 1}")
     return rows[int(line)]

@@ -41,6 +41,8 @@ def test_a_row_of_a_json_lines_file(tmp_path):
     with pytest.raises(SystemExit, match="lines 0-1"):
         compare_finals.load_by_seed([f"{path}@2"])
     (tmp_path / "old.jsonl").write_text(json.dumps({"mae": 0.01, "mae_se": 0.001}) + "\n")
+    with pytest.raises(SystemExit, match="nope.json: No such file"):
+        compare_finals.load_by_seed([str(tmp_path / "nope.json")])
     with pytest.raises(SystemExit, match="has no seed"):
         compare_finals.load_by_seed([f"{tmp_path / 'old.jsonl'}@0"])
 
