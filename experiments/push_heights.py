@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 
 import numpy as np
 
@@ -55,12 +56,33 @@ def quartile_rows(name: str, truth, estimate, p: dict) -> list[str]:
     return rows
 
 
+def unusable(run_dirs: list[str]) -> str | None:
+    """Why the first of `run_dirs` cannot be read (no checkpoints, or not a toppling run), from
+    its newest checkpoint's config alone (nothing compiled); None when all can."""
+    from activetouch.checkpoint import RunCheckpointer
+
+    for run_dir in run_dirs:
+        ckpt_dir = os.path.join(run_dir, "checkpoints")
+        if not os.path.isdir(ckpt_dir) or not os.listdir(ckpt_dir):
+            return f"{run_dir} holds no checkpoints"
+        ckpt = RunCheckpointer(ckpt_dir)
+        try:
+            task = ckpt.restore_meta()["config"]["task"]
+        finally:
+            ckpt.close()
+        if task != "toppling":
+            return f"{run_dir} is a {task} run; push heights are the toppling task's"
+    return None
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run_dirs", nargs="+")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--out", help="also write one JSON line per run with the per-episode pushes")
     args = p.parse_args(argv)
+    if (reason := unusable(args.run_dirs)) is not None:  # every run checked before any is evaluated
+        p.error(reason)
     import envs_mjx
 
     table = ["| run | true h* (m) | MAE (m) | tipped | pushed below / above h* | h* - highest below (mm) "
@@ -69,8 +91,6 @@ def main(argv=None) -> None:
     for run_dir in args.run_dirs:
         run = Run.resume(run_dir)
         try:
-            if run.config.task != "toppling":
-                p.error(f"{run_dir} is a {run.config.task} run; push heights are the toppling task's")
             summary, collected, per_episode = final_evaluation(run, args.episodes, return_episodes=True)
             env = envs_mjx.make("toppling", backend="c", batch=1, **run.config.env_overrides())
             try:

@@ -44,3 +44,11 @@ def test_pushes_below_and_above_the_threshold_and_a_tip():
                                       np.array([0.05, 0.07, 0.07, 0.08]),
                                       {k: np.concatenate([v, v]) for k, v in p.items()})
     assert rows[0] == "| mpc seed 0 | 0.050-0.057 | 0.0000 | 0% | 100% / 100% | 0 | 40 | 2 |"
+
+
+@pytest.mark.fast
+def test_a_run_without_checkpoints_is_refused_before_any_run_is_evaluated(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit):
+        push_heights.main([str(tmp_path / "empty"), str(tmp_path / "missing")])
+    assert f"{tmp_path / 'empty'} holds no checkpoints" in capsys.readouterr().err
