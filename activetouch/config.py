@@ -156,6 +156,10 @@ class TrainConfig:
 
     learning_rate: float = 1e-3
     decay_steps: int = 0  # > 0: cosine decay of the learning rate to 10 % over this many steps
+    # > 0: keep an exponential moving average of the weights with this decay per train step and
+    # act, plan and evaluate with it (TrainState.inference_params); beyond the paper, which uses
+    # the trained weights. 0 = off.
+    ema_decay: float = 0.0
     clip_norm: float = 10.0
     batch_size: int = 64  # sub-sequences per step
     seq_len: int = 16  # L < T, the truncated-BPTT window
@@ -176,6 +180,8 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be a positive int, got {value!r}")
         if not (isinstance(self.decay_steps, int) and self.decay_steps >= 0):
             raise ValueError(f"TrainConfig.decay_steps must be an int >= 0, got {self.decay_steps!r}")
+        if not 0 <= self.ema_decay < 1:
+            raise ValueError(f"TrainConfig.ema_decay must be in [0, 1), got {self.ema_decay!r}")
         if not isinstance(self.refilter_start, bool):
             raise ValueError(f"TrainConfig.refilter_start must be True or False, got {self.refilter_start!r}")
         if not (isinstance(self.max_skipped, int) and self.max_skipped >= 0):

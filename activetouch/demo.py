@@ -92,8 +92,8 @@ def final_evaluation(run, episodes: int, return_episodes: bool = False):
     try:
         with jax.default_matmul_precision(config.matmul_precision):
             key = jax.random.fold_in(jax.random.key(config.seed + 2_000_003), 0)
-            collected = collector(run.state.params, key)
-            row, per_episode, _ = evaluate_episodes(run.state.params, collected)
+            collected = collector(run.state.inference_params, key)
+            row, per_episode, _ = evaluate_episodes(run.state.inference_params, collected)
     finally:
         collector.close()
     ok = episodes - row["eval_nan_episodes"]

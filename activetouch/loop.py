@@ -160,7 +160,7 @@ class Run:
     def _collect(self, key) -> tuple[Episodes, str]:
         """This iteration's training episodes and which controller(s) collected them."""
         c, cfg = self.counters, self.config
-        params = self.state.params
+        params = self.state.inference_params
         if cfg.method != "mpc" or (cfg.explore_episodes == 0 and c.env_steps >= cfg.explore_steps):
             return self.collector(params, key), cfg.method
         if c.env_steps < cfg.explore_steps:
@@ -193,8 +193,8 @@ class Run:
 
     def _evaluate(self, save_episodes: bool):
         c = self.counters
-        episodes = self.eval_collector(self.state.params, self.eval_key(c.env_steps))
-        row, per_episode, (mean, std) = evaluate_episodes(self.state.params, episodes)
+        episodes = self.eval_collector(self.state.inference_params, self.eval_key(c.env_steps))
+        row, per_episode, (mean, std) = evaluate_episodes(self.state.inference_params, episodes)
         if save_episodes:
             d = os.path.join(self.out_dir, "episodes")
             os.makedirs(d, exist_ok=True)

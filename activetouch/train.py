@@ -26,13 +26,21 @@ from activetouch.models import Params
 
 @struct.dataclass
 class TrainState:
-    """params, optax state, step and skipped-step counters (int32[]); config is static."""
+    """params, optax state, step and skipped-step counters (int32[]); config is static.
+    `average`: the exponential moving average of params (TrainConfig.ema_decay > 0), else None."""
 
     params: Params
     opt_state: optax.OptState
     step: jax.Array
     skipped: jax.Array
     config: TrainConfig = struct.field(pytree_node=False)
+    average: Params | None = None
+
+    @property
+    def inference_params(self) -> Params:
+        """The weights the filter and the planner act and are evaluated with: the moving average
+        where TrainConfig.ema_decay > 0, else the trained params."""
+        return self.params if self.average is None else self.average
 
 
 def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
@@ -50,7 +58,16 @@ def init_train_state(params: Params, config: TrainConfig = TrainConfig()) -> Tra
         step=jnp.zeros((), jnp.int32),
         skipped=jnp.zeros((), jnp.int32),
         config=config,
+        average=params if config.ema_decay > 0 else None,
     )
+
+
+def _updated_average(average: Params, params: Params, step: jax.Array, decay: float) -> Params:
+    """One step of the moving average of the weights, its decay ramped up as min(decay,
+    (1 + step) / (10 + step)) so that the first steps are not dominated by the initial weights."""
+    t = step.astype(jnp.float32)
+    rate = 1.0 - jnp.minimum(decay, (1.0 + t) / (10.0 + t))
+    return optax.incremental_update(params, average, rate)
 
 
 def _all_finite(tree) -> jax.Array:
@@ -70,11 +87,17 @@ def train_step(state: TrainState, batch: Batch, key) -> tuple[TrainState, dict]:
     updates, new_opt_state = make_optimizer(state.config).update(safe_grads, state.opt_state, state.params)
     new_params = optax.apply_updates(state.params, updates)
     keep = lambda new, old: jnp.where(finite, new, old)  # noqa: E731
+    params = jax.tree.map(keep, new_params, state.params)
+    step = state.step + finite.astype(jnp.int32)
+    average = state.average
+    if average is not None:
+        average = jax.tree.map(keep, _updated_average(average, params, step, state.config.ema_decay), average)
     new_state = state.replace(
-        params=jax.tree.map(keep, new_params, state.params),
+        params=params,
         opt_state=jax.tree.map(keep, new_opt_state, state.opt_state),
-        step=state.step + finite.astype(jnp.int32),
+        step=step,
         skipped=state.skipped + (~finite).astype(jnp.int32),
+        average=average,
     )
     metrics = dict(metrics, loss=value, grad_norm=optax.tree.norm(grads), skipped=(~finite).astype(jnp.int32))
     return new_state, metrics

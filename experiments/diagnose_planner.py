@@ -115,7 +115,7 @@ def peak_forces(obs) -> tuple[float, float]:
 def trained_model(run_dir: str):
     """RUN_DIR's newest parameters, its rest observation f32[obs_dim] (for `obs_features`) and task."""
     run = Run.resume(run_dir)
-    params, rest, task = run.state.params, jnp.asarray(run.rest_obs), run.config.task
+    params, rest, task = run.state.inference_params, jnp.asarray(run.rest_obs), run.config.task
     run.close()
     return params, rest, task
 
@@ -237,8 +237,8 @@ def exploit(run_dir: str, overrides: list[str], episodes: int = 20) -> None:
     run = Run.resume(run_dir)
     config = apply_overrides(dataclasses.replace(run.config, method="mpc"), overrides).resolved()
     collector = Collector(config, episodes, run.rest_obs)
-    collected = collector(run.state.params, jax.random.key(123))
-    row, _, _ = evaluate_episodes(run.state.params, collected)
+    collected = collector(run.state.inference_params, jax.random.key(123))
+    row, _, _ = evaluate_episodes(run.state.inference_params, collected)
     collector.close()
     run.close()
     tip = collected.tip

@@ -40,7 +40,7 @@ def main() -> None:
     config = dataclasses.replace(run.config, method="mpc").resolved()
     if max(args.steps) >= config.horizon:
         p.error(f"--steps must be < the episode length {config.horizon}")
-    params = run.state.params
+    params = run.state.inference_params
     collector = Collector(config, args.episodes, run.rest_obs)
     episodes = collector(params, jax.random.key(args.seed))
     model = collector.world.model

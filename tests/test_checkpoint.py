@@ -134,3 +134,20 @@ def test_resume_places_the_run_on_the_default_device_not_the_first_cpu(tmp_path)
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "DEVICES [1] [1]" in proc.stdout, proc.stdout[-500:]
+
+
+def test_a_run_with_a_weight_average_checkpoints_it_and_evaluates_with_it(tmp_path):
+    config = dataclasses.replace(CONFIG, train=dataclasses.replace(CONFIG.train, ema_decay=0.9))
+    run = Run.create(config, str(tmp_path))
+    run.train(progress=False, stop_after=1)
+    average = jax.tree.map(np.asarray, run.state.average)
+    row, _ = run.evaluate(save_episodes=False)
+    run.close()
+    _, state, _, _ = restore_run(str(tmp_path / "checkpoints"), with_buffer=False)
+    jax.tree.map(np.testing.assert_array_equal, average, state.average)
+    resumed = Run.resume(str(tmp_path))
+    assert comparable(resumed.evaluate(save_episodes=False)[0]) == comparable(row)
+    # The evaluation read the average, not the trained weights.
+    resumed.state = resumed.state.replace(average=resumed.state.params)
+    assert comparable(resumed.evaluate(save_episodes=False)[0]) != comparable(row)
+    resumed.close()

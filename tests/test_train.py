@@ -119,6 +119,27 @@ def test_nan_batch_is_skipped_and_counted_without_touching_params():
         data.validate_batch(state.params.config, bad)
 
 
+def test_weight_average_follows_the_trained_params_and_skips_with_them():
+    params, dataset, plain = _setup()
+    assert plain.average is None and plain.inference_params is plain.params  # ema_decay = 0: off
+    state = train.init_train_state(params, dataclasses.replace(SMALL_TRAIN, ema_decay=0.9))
+    batch = SAMPLE(dataset, jax.random.key(0), 4, 8)
+    after, _ = STEP(state, batch, jax.random.key(1))
+    # Step 1: the decay ramp gives min(0.9, 2 / 11), so the average moves 9/11 of the way.
+    rate = 1 - 2 / 11
+    for start, trained, average in zip(*(jax.tree.leaves(x) for x in (params, after.params, after.average))):
+        np.testing.assert_allclose(np.asarray(average), rate * np.asarray(trained) + (1 - rate) * np.asarray(start),
+                                   rtol=1e-5, atol=1e-7)
+    assert after.inference_params is after.average
+    assert not all(np.array_equal(a, b) for a, b in zip(jax.tree.leaves(after.params), jax.tree.leaves(after.average)))
+    # A skipped (non-finite) step leaves the average as it was, bit for bit.
+    bad = batch.replace(obs=batch.obs.at[0, 0, 0].set(jnp.nan))
+    skipped, _ = STEP(after, bad, jax.random.key(2))
+    jax.tree.map(np.testing.assert_array_equal, after.average, skipped.average)
+    with pytest.raises(ValueError, match="ema_decay"):
+        TrainConfig(ema_decay=1.0)
+
+
 @pytest.mark.fast
 def test_bad_data_raises_clear_errors():
     params, dataset, state = _setup()
