@@ -13,6 +13,7 @@ where an OpenGL backend is available) under `out_dir`.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import shutil
 import time
@@ -36,9 +37,16 @@ def _table(rows_by_method: dict) -> str:
     return "\n".join(lines)
 
 
+def in_standard_errors(diff: float, se: float) -> float:
+    """diff / se; where se is 0 (no spread at all), 0 for diff 0, else +-inf (an exact gap)."""
+    if se > 0:
+        return diff / se
+    return 0.0 if diff == 0 else math.copysign(math.inf, diff)
+
+
 def gap_in_se(a: dict, b: dict) -> float:
     """(b.mae - a.mae) / sqrt(a.mae_se^2 + b.mae_se^2): how far a lies below b, in standard errors."""
-    return (b["mae"] - a["mae"]) / (a["mae_se"] ** 2 + b["mae_se"] ** 2) ** 0.5
+    return in_standard_errors(b["mae"] - a["mae"], (a["mae_se"] ** 2 + b["mae_se"] ** 2) ** 0.5)
 
 
 def paired_gap(a: dict, b: dict) -> tuple[float, float] | None:
@@ -68,7 +76,7 @@ def _final_line(finals: dict) -> str:
     nan = sum(f["eval_nan_episodes"] for f in finals.values())
     return (f"final evaluation, {m['episodes']} fresh episodes each: mpc {m['mae']:.4f} +- {m['mae_se']:.4f} m, "
             f"random + estimator {r['mae']:.4f} +- {r['mae_se']:.4f} m (mean +- standard error) -> mpc is "
-            f"{verdict} random ({gap:+.1f} standard errors; paired over the episodes: {paired / paired_se:+.1f})"
+            f"{verdict} random ({gap:+.1f} standard errors; paired over the episodes: {in_standard_errors(paired, paired_se):+.1f})"
             f"{f'; {nan} non-finite episodes left out' if nan else ''}; "
             f"episodes resting on the block's top: mpc {m['contact_rate']:.0%}, random {r['contact_rate']:.0%}")
 

@@ -29,7 +29,7 @@ import time
 import numpy as np
 
 from activetouch import machine
-from activetouch.demo import gap_in_se, paired_gap
+from activetouch.demo import gap_in_se, in_standard_errors, paired_gap
 from envs_mjx.tasks.base import get_task_class
 
 DEFAULT_OUT = os.path.join("experiments", "results", "cpu")
@@ -130,7 +130,7 @@ def summary_markdown(finals: list[dict]) -> str:
                 rnd = methods["random"][seed]
                 paired = paired_gap(mpc[seed], rnd)  # None for final.json files without per-episode rows
                 parts.append(f"mpc below random by {gap_in_se(mpc[seed], rnd):+.1f} SE"
-                             + ("" if paired is None else f" (paired over the episodes: {paired[0] / paired[1]:+.1f} SE)"))
+                             + ("" if paired is None else f" (paired over the episodes: {in_standard_errors(*paired):+.1f} SE)"))
             if seed in methods.get("hand", {}):
                 parts.append(f"mpc / hand = {mpc[seed]['mae'] / methods['hand'][seed]['mae']:.2f}")
             if len(parts) > 1:

@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from activetouch.demo import gap_in_se, paired_gap
+from activetouch.demo import gap_in_se, in_standard_errors, paired_gap
 
 
 def load_row(path: str) -> dict:
@@ -102,7 +102,7 @@ def table(a: dict, b: dict, hand: dict) -> str:
     for s in seeds:
         ratio = f"{a[s]['mae'] / _hand_for(s, hand)['mae']:.1f}" if hand else ""
         gap, se = paired[s] or (None, None)
-        pair = "-" if gap is None else f"{gap:.4f} +- {se:.4f} ({gap / se:+.1f} SE)"
+        pair = "-" if gap is None else f"{gap:.4f} +- {se:.4f} ({in_standard_errors(gap, se):+.1f} SE)"
         rows.append(f"| {_label(s)} | {a[s]['mae']:.4f} +- {a[s]['mae_se']:.4f} "
                     f"| {b[s]['mae']:.4f} +- {b[s]['mae_se']:.4f} | {gap_in_se(a[s], b[s]):+.1f} SE | {pair} | {ratio} "
                     f"| {a[s]['contact_rate']:.0%} / {b[s]['contact_rate']:.0%} |")
@@ -112,11 +112,11 @@ def table(a: dict, b: dict, hand: dict) -> str:
     mean_a = sum(a[s]["mae"] for s in seeds) / n
     mean_b = sum(b[s]["mae"] for s in seeds) / n
     rows.append(f"\nmean over {n} {unit}s: A {mean_a:.4f}, B {mean_b:.4f}; B - A = {diff:.4f} +- {se:.4f} "
-                f"({diff / se:+.1f} SE)")
+                f"({in_standard_errors(diff, se):+.1f} SE)")
     if all(p is not None for p in paired.values()):
         p_diff = sum(paired[s][0] for s in seeds) / n
         p_se = math.sqrt(sum(paired[s][1] ** 2 for s in seeds)) / n
-        rows.append(f"paired over the episodes: B - A = {p_diff:.4f} +- {p_se:.4f} ({p_diff / p_se:+.1f} SE)")
+        rows.append(f"paired over the episodes: B - A = {p_diff:.4f} +- {p_se:.4f} ({in_standard_errors(p_diff, p_se):+.1f} SE)")
     if n >= 2:
         rows.append(across_draws(a, b, paired))
     return "\n".join(rows)
@@ -129,7 +129,7 @@ def across_draws(a: dict, b: dict, paired: dict) -> str:
     diff = np.array([b[s]["mae"] - a[s]["mae"] for s in draws])
     se = diff.std(ddof=1) / math.sqrt(diff.size)
     use_paired = all(p is not None for p in paired.values())
-    z = np.array([paired[s][0] / paired[s][1] if use_paired else gap_in_se(a[s], b[s]) for s in draws])
+    z = np.array([in_standard_errors(*paired[s]) if use_paired else gap_in_se(a[s], b[s]) for s in draws])
     t = f"{diff.mean() / se:+.1f}" if se > 0 else "n/a: the draws agree exactly"
     return (f"across the {z.size} draws: B - A = {diff.mean():.4f} +- {se:.4f} (sd over the draws / sqrt(n); "
             f"t {t}); draws >= 2 SE below B: {int((z >= 2).sum())} of {z.size}, "

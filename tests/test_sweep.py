@@ -33,6 +33,14 @@ def test_summary_gives_the_gap_to_random_in_standard_errors_and_the_ratio_to_han
     finals[1].update(truth=truth, estimate=[0.12, 0.21, 0.34])  # |e| 0.02, 0.01, 0.04
     # d = 0.01, 0.01, 0.03: mean 0.0167, SE 0.0067 -> +2.5
     assert "mpc below random by +2.8 SE (paired over the episodes: +2.5 SE)" in sweep.summary_markdown(finals)
+    # zero spread: an exact gap is +-inf standard errors, no gap is 0, never a ZeroDivisionError
+    exact_truth = [0.5, 0.25, 0.75]  # binary fractions: d = 0.125 in every episode, exactly
+    finals[0].update(truth=exact_truth, estimate=exact_truth)
+    finals[1].update(truth=exact_truth, estimate=[0.625, 0.375, 0.875])
+    assert "(paired over the episodes: +inf SE)" in sweep.summary_markdown(finals)
+    exact = dict(finals[0], mae_se=0.0)
+    assert sweep.gap_in_se(exact, dict(exact, mae=0.012)) == float("inf")
+    assert sweep.gap_in_se(exact, dict(exact, mae=0.008)) == float("-inf") and sweep.gap_in_se(exact, exact) == 0.0
 
 
 @pytest.mark.fast
