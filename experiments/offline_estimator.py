@@ -104,14 +104,17 @@ def main(argv=None) -> None:
     for epoch in range(1, args.epochs + 1):
         key, k = jax.random.split(key)
         state, dataset, history = fit(state, dataset, k, 1)  # ends with the training beliefs refreshed
-        estimate, sigma = held_out_estimates(state.params, test)
+        params = state.inference_params  # the moving average where train.ema_decay > 0
+        estimate, sigma = held_out_estimates(params, test)
         try:
             held_out = error_summary(estimate, test.prop, width)
-            in_sample = error_summary(final_estimates(state.params, dataset.beliefs)[0], train.prop, width)
+            in_sample_estimate = (final_estimates(params, dataset.beliefs)[0] if state.average is None
+                                  else held_out_estimates(params, train)[0])
+            in_sample = error_summary(in_sample_estimate, train.prop, width)
             hand_mae = ""
             if args.hand_episodes:
                 hand_test = sets["held-out hand"]
-                hand_estimate = held_out_estimates(state.params, hand_test)[0]
+                hand_estimate = held_out_estimates(params, hand_test)[0]
                 hand_mae = f" {error_summary(hand_estimate, hand_test.prop, width)['mae']:.3f} |"
         except FloatingPointError as err:
             raise SystemExit(f"epoch {epoch}: {err}") from None

@@ -115,7 +115,7 @@ def main(argv=None) -> None:
                 continue
             for motion, ep in held_out.items():
                 try:
-                    row = motion_row(state.params, ep)
+                    row = motion_row(state.inference_params, ep)
                 except FloatingPointError as err:
                     raise SystemExit(f"{TERMS[args.term]}={weight}, epoch {epoch}: {err}") from None
                 print(json.dumps({"task": args.task, TERMS[args.term].rsplit(".", 1)[1]: weight, "epoch": epoch,
