@@ -3,9 +3,9 @@ batches, compiled epochs (lax.scan over steps), and the host loop with belief re
 
 The NaN rule. Inputs: `fit` (and `data.validate_batch` / `make_dataset`) reject non-finite data
 with a ValueError naming the field, before anything is compiled. Inside the compiled step: when
-the loss or any gradient is non-finite the update is SKIPPED (params and optimiser state are
-returned unchanged, bit for bit) and COUNTED in `TrainState.skipped` and `metrics["skipped"]`;
-`fit` raises FloatingPointError once more than `TrainConfig.max_skipped` steps were skipped.
+the loss or any gradient is non-finite the update is SKIPPED (params, optimiser state and the
+weights' moving average are returned unchanged, bit for bit) and COUNTED in `TrainState.skipped`
+and `metrics["skipped"]`; `fit` raises FloatingPointError once more than `TrainConfig.max_skipped` steps were skipped.
 """
 
 from __future__ import annotations
