@@ -80,8 +80,9 @@ def main(argv=None) -> None:
             p.error(str(e))
     try:
         reference, measured_on = None, machine.describe()
-        rows = [([], "inference")] + [(v, "inference") for v in variants]
-        for overrides, weights in rows + ([([], "trained")] if args.trained_weights else []):
+        rows = ([([], "inference")] + [(v, "inference") for v in variants]
+                + ([([], "trained")] if args.trained_weights else []))
+        for overrides, weights in rows:
             row = evaluate(run, overrides, args.episodes, weights)
             reference = reference or row
             gain, gain_se = paired_gap(row, reference)  # ValueError if under 2 episodes are finite in both
