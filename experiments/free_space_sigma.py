@@ -1,0 +1,87 @@
+"""Does the estimator find the property without touching? Its sigma with a still finger.
+
+    python experiments/free_space_sigma.py RUN_DIR [RUN_DIR ...] [--episodes 50] [--seed 77]
+
+Each run's final model (its inference weights) filters `--episodes` fresh episodes of three
+motions under the run's own config: a still finger (a zero action at every step: the servo holds
+the start pose, which touches nothing), random waypoints and the hand-engineered policy. A
+still finger tells nothing about the property, so a calibrated filter ends those episodes near
+the prior's sigma; one whose sigma falls there draws information from its own model, and a
+planner that minimises the sum of log sigma can lower its cost without touching. One Markdown row
+per (run, motion): MAE +- SE and mean final sigma (the task's units), the final sigma over the
+prior's, the 2-sigma coverage (0.954 calibrated) and the informative-contact rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from activetouch.collect import Collector
+from activetouch.controllers import Controller
+from activetouch.loop import Run
+from activetouch.metrics import evaluate_episodes
+
+MOTIONS = ("still", "random", "hand")
+
+
+def still_controller() -> Controller:
+    """A zero action at every step; no memory."""
+    return Controller(lambda batch: jnp.zeros((batch, 0), jnp.float32),
+                      lambda params, belief, obs_input, carry, key: (jnp.zeros(3, jnp.float32), carry))
+
+
+def motion_row(run: Run, motion: str, episodes: int, seed: int) -> dict:
+    """The final model of `run` filtering `episodes` fresh episodes of `motion` (one of MOTIONS);
+    the same key for every motion, so the same properties."""
+    config = dataclasses.replace(run.config, method="random" if motion == "still" else motion).resolved()
+    collector = Collector(config, episodes, run.rest_obs, still_controller() if motion == "still" else None)
+    try:
+        params = run.state.inference_params
+        collected = collector(params, jax.random.key(seed))
+    finally:
+        collector.close()
+    row, per_episode, (_, std) = evaluate_episodes(params, collected)
+    bad = row["eval_nan_episodes"]
+    if bad:
+        raise FloatingPointError(f"{bad} of {episodes} {motion} episodes are NaN/inf")
+    return row | {"prior_sigma": float(std[:, 0].mean()), "episodes": episodes, "truth": per_episode["truth"].tolist()}
+
+
+def markdown_row(name: str, motion: str, row: dict) -> str:
+    contact = "-" if row["contact_rate"] is None else f"{row['contact_rate']:.0%}"
+    return (f"| {name} | {motion} | {row['mae']:.4f} +- {row['mae_std'] / np.sqrt(row['episodes']):.4f} "
+            f"| {row['final_sigma']:.4f} | {row['final_sigma'] / row['prior_sigma']:.2f} "
+            f"| {row['coverage_2sigma']:.2f} | {contact} |")
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("run_dirs", nargs="+")
+    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--seed", type=int, default=77, help="key of the collected episodes")
+    args = p.parse_args(argv)
+    for d in args.run_dirs:  # every directory checked before any run is evaluated
+        if not os.path.isdir(os.path.join(d, "checkpoints")):
+            p.error(f"{d} holds no checkpoints (not a run directory)")
+    if args.episodes < 2:
+        p.error(f"--episodes must be >= 2, got {args.episodes}")
+    print("| run | motion | MAE +- SE | final sigma | sigma / prior's | 2-sigma coverage | informative contact |")
+    print("|---|---|---|---|---|---|---|")
+    for d in args.run_dirs:
+        run = Run.resume(d)
+        try:
+            for motion in MOTIONS:
+                print(markdown_row(os.path.basename(os.path.normpath(d)), motion,
+                                   motion_row(run, motion, args.episodes, args.seed)), flush=True)
+        finally:
+            run.close()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,54 @@
+"""experiments/free_space_sigma.py: a run's estimator filtering a still finger, random waypoints
+and the hand policy, with the final sigma against the prior's."""
+
+import os
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+from activetouch.collect import Collector
+from activetouch.loop import Run
+from tests.test_loop import TINY
+
+_EXPERIMENTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments")
+sys.path.insert(0, _EXPERIMENTS)
+import free_space_sigma  # noqa: E402
+
+sys.path.remove(_EXPERIMENTS)
+
+
+def test_a_still_finger_executes_zero_actions_and_stays_put(tmp_path):
+    run = Run.create(TINY, str(tmp_path / "run"))
+    collector = Collector(run.config, 2, run.rest_obs, free_space_sigma.still_controller())
+    try:
+        episodes = collector(run.state.inference_params, jax.random.key(0))
+    finally:
+        collector.close()
+        run.close()
+    # executed actions: the robot's safety box may nudge a zero action by a rounding error
+    assert episodes.actions.shape == (2, TINY.episode_steps, 3) and np.abs(episodes.actions).max() < 1e-6
+    assert np.abs(episodes.tip - episodes.tip[:, :1]).max() < 0.01  # m: the servo holds the start pose
+    assert not episodes.informative.any()
+
+
+def test_rows_carry_the_prior_sigma_and_the_same_properties_for_every_motion(tmp_path):
+    run = Run.create(TINY, str(tmp_path / "run"))
+    try:
+        rows = {m: free_space_sigma.motion_row(run, m, 3, 5) for m in free_space_sigma.MOTIONS}
+    finally:
+        run.close()
+    priors = {r["prior_sigma"] for r in rows.values()}
+    assert len(priors) == 1 and priors.pop() > 0  # the same prior before the first observation
+    assert rows["still"]["truth"] == rows["random"]["truth"] == rows["hand"]["truth"]
+    assert rows["still"]["contact_rate"] == 0.0
+    line = free_space_sigma.markdown_row("run", "still", rows["still"])
+    assert line.startswith("| run | still | ") and line.count("|") == 8
+
+
+def test_a_directory_without_checkpoints_is_refused_before_any_run_is_evaluated(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit):
+        free_space_sigma.main([str(tmp_path / "empty")])
+    assert f"{tmp_path / 'empty'} holds no checkpoints" in capsys.readouterr().err
