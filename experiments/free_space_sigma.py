@@ -9,7 +9,9 @@ still finger tells nothing about the property, so a calibrated filter ends those
 the prior's sigma; one whose sigma falls there draws information from its own model, and a
 planner that minimises the sum of log sigma can lower its cost without touching. One Markdown row
 per (run, motion): MAE +- SE and mean final sigma (the task's units), the final sigma over the
-prior's, the 2-sigma coverage (0.954 calibrated) and the informative-contact rate.
+prior's, the 2-sigma coverage (0.954 calibrated) and the informative-contact rate; random
+waypoints' episodes also split by whether they made the informative contact (when some did and
+some did not), the same question without leaving the training data's motions.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import numpy as np
 from activetouch.collect import Collector
 from activetouch.controllers import Controller
 from activetouch.loop import Run
-from activetouch.metrics import evaluate_episodes
+from activetouch.metrics import evaluate_episodes, summarise
 
 MOTIONS = ("still", "random", "hand")
 
@@ -36,9 +38,10 @@ def still_controller() -> Controller:
                       lambda params, belief, obs_input, carry, key: (jnp.zeros(3, jnp.float32), carry))
 
 
-def motion_row(run: Run, motion: str, episodes: int, seed: int) -> dict:
-    """The final model of `run` filtering `episodes` fresh episodes of `motion` (one of MOTIONS);
-    the same key for every motion, so the same properties."""
+def motion_rows(run: Run, motion: str, episodes: int, seed: int) -> list[tuple[str, dict]]:
+    """The final model of `run` filtering `episodes` fresh episodes of `motion` (one of MOTIONS;
+    the same key for every motion, so the same properties): [(label, row)], the motion's row and,
+    for random waypoints with and without the informative contact, one row for each part."""
     config = dataclasses.replace(run.config, method="random" if motion == "still" else motion).resolved()
     collector = Collector(config, episodes, run.rest_obs, still_controller() if motion == "still" else None)
     try:
@@ -46,11 +49,29 @@ def motion_row(run: Run, motion: str, episodes: int, seed: int) -> dict:
         collected = collector(params, jax.random.key(seed))
     finally:
         collector.close()
-    row, per_episode, (_, std) = evaluate_episodes(params, collected)
+    row, per_episode, (mean, std) = evaluate_episodes(params, collected)
     bad = row["eval_nan_episodes"]
     if bad:
         raise FloatingPointError(f"{bad} of {episodes} {motion} episodes are NaN/inf")
-    return row | {"prior_sigma": float(std[:, 0].mean()), "episodes": episodes, "truth": per_episode["truth"].tolist()}
+    parts = [(motion, row, np.ones(episodes, bool))]
+    if motion == "random":
+        parts += contact_parts(mean, std, per_episode["truth"], collected.informative)
+    prior = float(std[:, 0].mean())
+    return [(label, part | {"prior_sigma": prior, "episodes": int(rows.sum()),
+                            "truth": per_episode["truth"][rows].tolist()})
+            for label, part, rows in parts]
+
+
+def contact_parts(mean, std, truth, informative) -> list[tuple[str, dict, np.ndarray]]:
+    """Random waypoints' episodes with and without the informative contact: [(label, row of
+    metrics.summarise, rows bool[N])] for mean, std f[N, T+1], truth f[N], informative bool[N] or
+    None; empty when every episode or none made the contact (or the task defines none)."""
+    if informative is None or not 0 < np.sum(informative) < len(informative):
+        return []
+    informative = np.asarray(informative, bool)
+    return [(label, summarise(mean[rows], std[rows], truth[rows], None, informative[rows])[0], rows)
+            for label, rows in (("random, informative contact", informative),
+                                ("random, no informative contact", ~informative))]
 
 
 def markdown_row(name: str, motion: str, row: dict) -> str:
@@ -77,8 +98,8 @@ def main(argv=None) -> None:
         run = Run.resume(d)
         try:
             for motion in MOTIONS:
-                print(markdown_row(os.path.basename(os.path.normpath(d)), motion,
-                                   motion_row(run, motion, args.episodes, args.seed)), flush=True)
+                for label, row in motion_rows(run, motion, args.episodes, args.seed):
+                    print(markdown_row(os.path.basename(os.path.normpath(d)), label, row), flush=True)
         finally:
             run.close()
 

@@ -36,7 +36,7 @@ def test_a_still_finger_executes_zero_actions_and_stays_put(tmp_path):
 def test_rows_carry_the_prior_sigma_and_the_same_properties_for_every_motion(tmp_path):
     run = Run.create(TINY, str(tmp_path / "run"))
     try:
-        rows = {m: free_space_sigma.motion_row(run, m, 3, 5) for m in free_space_sigma.MOTIONS}
+        rows = {m: dict(free_space_sigma.motion_rows(run, m, 3, 5))[m] for m in free_space_sigma.MOTIONS}
     finally:
         run.close()
     priors = {r["prior_sigma"] for r in rows.values()}
@@ -45,6 +45,18 @@ def test_rows_carry_the_prior_sigma_and_the_same_properties_for_every_motion(tmp
     assert rows["still"]["contact_rate"] == 0.0
     line = free_space_sigma.markdown_row("run", "still", rows["still"])
     assert line.startswith("| run | still | ") and line.count("|") == 8
+
+
+def test_random_episodes_split_by_the_informative_contact():
+    mean = np.array([[0.5, 0.2], [0.5, 0.6], [0.5, 0.3], [0.5, 0.9]])  # property estimate after each step
+    std = np.array([[0.3, 0.05], [0.3, 0.2], [0.3, 0.1], [0.3, 0.4]])
+    truth = np.array([0.25, 0.5, 0.3, 0.5])
+    touched, untouched = free_space_sigma.contact_parts(mean, std, truth, np.array([True, False, True, False]))
+    assert touched[0] == "random, informative contact" and touched[2].tolist() == [True, False, True, False]
+    assert touched[1]["mae"] == pytest.approx(0.025) and touched[1]["final_sigma"] == pytest.approx(0.075)
+    assert untouched[1]["mae"] == pytest.approx(0.25) and untouched[1]["contact_rate"] == 0.0
+    assert free_space_sigma.contact_parts(mean, std, truth, np.ones(4, bool)) == []
+    assert free_space_sigma.contact_parts(mean, std, truth, None) == []
 
 
 def test_a_directory_without_checkpoints_is_refused_before_any_run_is_evaluated(tmp_path, capsys):
