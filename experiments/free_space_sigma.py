@@ -75,6 +75,8 @@ def contact_parts(mean, std, truth, informative) -> list[tuple[str, dict, np.nda
 
 
 def markdown_row(name: str, motion: str, row: dict) -> str:
+    """One table row of a motion_rows row: MAE +- SE and final sigma (the task's units), the final
+    sigma over the prior's, the 2-sigma coverage and the informative-contact rate."""
     contact = "-" if row["contact_rate"] is None else f"{row['contact_rate']:.0%}"
     return (f"| {name} | {motion} | {row['mae']:.4f} +- {row['mae_std'] / np.sqrt(row['episodes']):.4f} "
             f"| {row['final_sigma']:.4f} | {row['final_sigma'] / row['prior_sigma']:.2f} "
