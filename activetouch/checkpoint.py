@@ -39,6 +39,13 @@ def default_sharding() -> jax.sharding.Sharding:
     return jax.numpy.zeros(()).sharding
 
 
+def holds_checkpoint(run_dir: str) -> bool:
+    """Whether the run directory `run_dir` holds at least one checkpoint (its checkpoints/ folder
+    exists and is not empty); reads no file."""
+    ckpt_dir = os.path.join(run_dir, "checkpoints")
+    return os.path.isdir(ckpt_dir) and bool(os.listdir(ckpt_dir))
+
+
 class RunCheckpointer:
     """A thin wrapper of `ocp.CheckpointManager` (async saves; `wait()` before reading)."""
 

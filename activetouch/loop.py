@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from activetouch.checkpoint import RunCheckpointer, default_sharding, restore_run
+from activetouch.checkpoint import RunCheckpointer, default_sharding, holds_checkpoint, restore_run
 from activetouch.collect import Collector, Episodes, rest_observation
 from activetouch.controllers import make_controller
 from activetouch.data import Dataset, empty_buffer, refresh_beliefs, write_episodes
@@ -106,8 +106,7 @@ class Run:
         """Resumes the run in out_dir where it holds a checkpoint (ValueError if of another
         config), else starts `config` there afresh (clearing anything a run left before its
         first checkpoint)."""
-        ckpt_dir = os.path.join(out_dir, "checkpoints")
-        if os.path.isdir(ckpt_dir) and os.listdir(ckpt_dir):
+        if holds_checkpoint(out_dir):
             run = Run.resume(out_dir)
             if run.config != config.resolved():
                 run.close()

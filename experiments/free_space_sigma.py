@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from activetouch.checkpoint import holds_checkpoint
 from activetouch.collect import Collector
 from activetouch.controllers import Controller
 from activetouch.loop import Run
@@ -90,7 +91,7 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=77, help="key of the collected episodes")
     args = p.parse_args(argv)
     for d in args.run_dirs:  # every directory checked before any run is evaluated
-        if not os.path.isdir(os.path.join(d, "checkpoints")):
+        if not holds_checkpoint(d):
             p.error(f"{d} holds no checkpoints (not a run directory)")
     if args.episodes < 2:
         p.error(f"--episodes must be >= 2, got {args.episodes}")

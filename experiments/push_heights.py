@@ -59,13 +59,12 @@ def quartile_rows(name: str, truth, estimate, p: dict) -> list[str]:
 def unusable(run_dirs: list[str]) -> str | None:
     """Why the first of `run_dirs` cannot be read (no checkpoints, or not a toppling run), from
     its newest checkpoint's config alone (nothing compiled); None when all can."""
-    from activetouch.checkpoint import RunCheckpointer
+    from activetouch.checkpoint import RunCheckpointer, holds_checkpoint
 
     for run_dir in run_dirs:
-        ckpt_dir = os.path.join(run_dir, "checkpoints")
-        if not os.path.isdir(ckpt_dir) or not os.listdir(ckpt_dir):
+        if not holds_checkpoint(run_dir):
             return f"{run_dir} holds no checkpoints"
-        ckpt = RunCheckpointer(ckpt_dir)
+        ckpt = RunCheckpointer(os.path.join(run_dir, "checkpoints"))
         try:
             task = ckpt.restore_meta()["config"]["task"]
         finally:

@@ -61,6 +61,8 @@ def test_random_episodes_split_by_the_informative_contact():
 
 def test_a_directory_without_checkpoints_is_refused_before_any_run_is_evaluated(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
-    with pytest.raises(SystemExit):
-        free_space_sigma.main([str(tmp_path / "empty")])
-    assert f"{tmp_path / 'empty'} holds no checkpoints" in capsys.readouterr().err
+    (tmp_path / "unsaved" / "checkpoints").mkdir(parents=True)  # a run killed before its first checkpoint
+    for name in ("empty", "unsaved"):
+        with pytest.raises(SystemExit):
+            free_space_sigma.main([str(tmp_path / name)])
+        assert f"{tmp_path / name} holds no checkpoints" in capsys.readouterr().err
