@@ -41,7 +41,7 @@ def final_estimates(params, beliefs) -> tuple[np.ndarray, np.ndarray]:
     """The final property mean (physical units) f64[B] and sigma (normalised) f64[B] of `beliefs`
     (Belief with leading [B, S]: the filter with `params` over B episodes)."""
     mean, std = property_mean_std(params, jax.tree.map(lambda x: x[:, -1], beliefs))
-    return np.asarray(mean, np.float64), np.asarray(std, np.float64)
+    return np.asarray(mean, np.float64), np.asarray(std, np.float64) / params.config.property_range
 
 
 def held_out_estimates(params, episodes) -> tuple[np.ndarray, np.ndarray]:

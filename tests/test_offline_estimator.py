@@ -31,3 +31,18 @@ def test_error_summary_refuses_a_non_finite_estimate():
     truth = np.linspace(1.0, 2.0, 5)
     with pytest.raises(FloatingPointError, match="2 of 5 estimates"):
         offline_estimator.error_summary(np.array([1.0, np.nan, 1.5, np.inf, 2.0]), truth, 1.0)
+
+
+@pytest.mark.fast
+def test_final_sigma_is_a_fraction_of_the_range_on_a_task_whose_range_is_not_one():
+    import jax.numpy as jnp
+
+    from activetouch.config import ModelConfig
+    from activetouch.filter import initial_belief
+
+    config = ModelConfig(latent_dim=2, property_low=0.035, property_high=0.137, init_property_std=0.3)
+    belief = initial_belief(config)
+    beliefs = type(belief)(jnp.tile(belief.mean, (3, 4, 1)), jnp.tile(belief.cov, (3, 4, 1, 1)))  # [B=3, S=4]
+    params = type("Params", (), {"config": config})()
+    mean, sigma = offline_estimator.final_estimates(params, beliefs)
+    assert np.allclose(mean, 0.086) and np.allclose(sigma, 0.3)  # the prior's normalised std, not 0.3 x 0.102 m
