@@ -10,7 +10,6 @@
 #   RESUME=1 bash experiments/gpu/height_100k.sh
 set -u
 source experiments/gpu/setup.sh || exit 1
-export PYTHONUNBUFFERED=1
 dir=runs/gpu_height
 out=${OUT:-/tmp}
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"

@@ -4,12 +4,10 @@
 # loss, then alpha 0.001 with windows of the whole episode (README "Why the estimator learns no mass").
 set -u
 source experiments/gpu/setup.sh || exit 1
-export PYTHONUNBUFFERED=1
 out=${OUT:-/tmp}
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"
-paper="--config model.latent_dim=128 --config model.hidden_dim=128 --config model.n_layers=5"
-timeout 270 python3 experiments/offline_estimator.py --task mass --motion random --epochs 10 $paper \
+timeout 270 python3 experiments/offline_estimator.py --task mass --motion random --epochs 10 $PAPER_SIZE \
   2>&1 | grep -v -i warn | tee "$out/mass_random_paper_size.md"
-timeout 270 python3 experiments/offline_estimator.py --task mass --motion random --epochs 10 $paper \
+timeout 270 python3 experiments/offline_estimator.py --task mass --motion random --epochs 10 $PAPER_SIZE \
   --config train.loss.alpha=0.001 --config train.seq_len=49 \
   2>&1 | grep -v -i warn | tee "$out/mass_random_paper_size_seq_len49_alpha0.001.md"

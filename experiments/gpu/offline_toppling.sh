@@ -8,11 +8,9 @@
 # the 330 s limit on an H200).
 set -u
 source experiments/gpu/setup.sh || exit 1
-export PYTHONUNBUFFERED=1
 out=${OUT:-/tmp}
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"
 common="--task toppling --motion random --train 912 --epochs 10"
-paper="--config model.latent_dim=128 --config model.hidden_dim=128 --config model.n_layers=5"
 slow="--config train.learning_rate=0.0003"
 run() {  # name, extra args...
   local name=$1; shift
@@ -20,6 +18,6 @@ run() {  # name, extra args...
 }
 run toppling_random_train912 &
 run toppling_random_train912_lr0.0003 $slow &
-run toppling_random_paper_size_train912_lr0.0003 $paper $slow &
+run toppling_random_paper_size_train912_lr0.0003 $PAPER_SIZE $slow &
 wait
 tail -n 14 "$out"/toppling_*.md
