@@ -8,7 +8,9 @@ Backends: "mjx", the whole epoch as ONE compiled lax.scan of (controller, env st
 "c", a host loop of jitted controller and filter between C-MuJoCo physics steps. Observations
 enter the filter through a fixed feature map, `asinh((obs - rest) / scale)` (rest: the robot's
 reset observation; scale: 0.1 rad, 5 N, 0.5 N m), so that contact forces of hundreds of newtons
-stay O(1) for the learned observation model.
+stay O(1) for the learned observation model. With LoopConfig.twins the controller acts in the
+first half of the batch and the second half repeats its commands in twin episodes (the same
+placement, a fresh property).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import numpy as np
 from activetouch import filter as F
 from activetouch.controllers import ObsInput, make_controller
 from activetouch.loop_config import LoopConfig
-from envs_mjx.world import executed_action
+from envs_mjx.world import executed_action, twin_keys
 
 # Feature-map scales per observation block: 7 joint angles (rad), 3 forces (N), 3 torques (N m).
 OBS_SCALE = (0.1,) * 7 + (5.0,) * 3 + (0.5,) * 3
@@ -95,11 +97,12 @@ class CollectorKey(NamedTuple):
     plan: object  # PlanConfig
     warm_start: bool
     horizon: int  # T, env steps per episode
+    twins: bool  # LoopConfig.twins
 
     @staticmethod
     def of(config: LoopConfig) -> "CollectorKey":
         return CollectorKey(config.task, config.backend, tuple(sorted(config.env_overrides().items())),
-                            config.method, config.plan, config.warm_start, config.horizon)
+                            config.method, config.plan, config.warm_start, config.horizon, config.twins)
 
 
 def _compiled(config: LoopConfig, batch: int):
@@ -124,7 +127,7 @@ def _compiled_cached(key: CollectorKey, batch: int):
     """The jitted pieces of a collector, shared by every Run with the same key (compile once). The
     controller reads key.method, key.plan and key.warm_start (activetouch.controllers)."""
     env, task = _env_and_task(key)
-    return _compile(env, make_controller(key, task), batch, key.horizon)
+    return _compile(env, make_controller(key, task), batch, key.horizon, key.twins)
 
 
 def _env_and_task(key: CollectorKey):
@@ -137,9 +140,12 @@ def _env_and_task(key: CollectorKey):
     return None, envs_mjx.make_task(key.task, **dict(key.env))
 
 
-def _compile(env, controller, batch: int, T: int) -> Compiled:
+def _compile(env, controller, batch: int, T: int, twins: bool = False) -> Compiled:
     """The jitted pieces of a collector of `batch` envs (env: an MjxEnv, or None for the C backend)
-    acting with `controller` for T steps."""
+    acting with `controller` for T steps; with `twins` the controller acts for the first half and
+    the second half repeats its commands (LoopConfig.twins)."""
+    if twins and batch % 2:
+        raise ValueError(f"twin episodes need an even batch, got {batch}")
     act = jax.vmap(controller.act, in_axes=(None, 0, ObsInput(0, None, 0), 0, 0))
     filt = jax.vmap(F.filter_step, in_axes=(None, 0, 0, 0))
     def filter_raw(p, b, a, o, rest):
@@ -149,20 +155,37 @@ def _compile(env, controller, batch: int, T: int) -> Compiled:
 
     mjx_fn = None
     if env is not None:
-        mjx_fn = jax.jit(functools.partial(_collect_mjx, env, act, controller.init, filt, batch, T))
+        mjx_fn = jax.jit(functools.partial(_collect_mjx, env, act, controller.init, filt, batch, T, twins))
     return Compiled(jax.jit(act), controller.init, jax.jit(filter_raw), mjx_fn, env)
 
 
-def _collect_mjx(env, act, init, filt, B: int, T: int, params, k_reset, k_act, rest):
+def acting(belief: F.Belief, seen: ObsInput, twins: bool) -> tuple[F.Belief, ObsInput]:
+    """The batch's beliefs and ObsInput ([B, ...] leaves, t shared) of the envs whose controller
+    acts: all, or with twins the first half."""
+    if not twins:
+        return belief, seen
+    half = lambda x: x[: x.shape[0] // 2]  # noqa: E731
+    return jax.tree.map(half, belief), ObsInput(half(seen.tip), seen.t, half(seen.obs))
+
+
+def repeated(actions, twins: bool):
+    """f32[B, 3] commands of the batch from the acting envs' f32[B or B/2, 3] (twins repeat them)."""
+    return jnp.concatenate([actions, actions]) if twins else actions
+
+
+def _collect_mjx(env, act, init, filt, B: int, T: int, twins: bool, params, k_reset, k_act, rest):
     """The whole epoch as one lax.scan over T of vmapped (controller, env step, filter)."""
-    states = jax.vmap(env.reset)(jax.random.split(k_reset, B))
+    keys = jax.random.split(k_reset, B)
+    states = jax.vmap(env.reset)(keys, twin_keys(keys, True)) if twins else jax.vmap(env.reset)(keys)
     belief = _batch_prior(params, B)
-    memory = init(B)
+    n_act = B // 2 if twins else B
+    memory = init(n_act)
 
     def body(carry, k):
         states, belief, memory = carry
         seen = ObsInput(states.tip_pos, states.t[0], states.obs)
-        actions, memory = act(params, belief, seen, memory, jax.random.split(k, B))
+        actions, memory = act(params, *acting(belief, seen, twins), memory, jax.random.split(k, n_act))
+        actions = repeated(actions, twins)
         actions = executed_action(env.world, states.tip_pos, actions)  # what the robot does (its safety box)
         states = jax.vmap(env.step)(states, actions)
         feats = obs_features(states.obs, rest)
@@ -197,7 +220,8 @@ class Collector:
         if controller is None:
             self._compiled = _compiled(config, batch)
         else:
-            self._compiled = _compile(_env_and_task(CollectorKey.of(config))[0], controller, batch, config.horizon)
+            self._compiled = _compile(_env_and_task(CollectorKey.of(config))[0], controller, batch, config.horizon,
+                                      config.twins)
         if config.backend == "c":
             self.env = envs_mjx.make(config.task, backend="c", batch=batch, nthread=min(config.nthread, batch),
                                      **config.env_overrides())
@@ -223,8 +247,9 @@ class Collector:
 
     def _collect_c(self, params, k_reset, k_act):
         """Host loop over T: jitted controller, C-MuJoCo physics step, jitted filter."""
-        env, B, T = self.env, self.batch, self.T
-        obs_raw = env.reset(k_reset)
+        env, B, T, twins = self.env, self.batch, self.T, self.config.twins
+        n_act = B // 2 if twins else B
+        obs_raw = env.reset(k_reset, twins=twins)
         nq = env.world.model.nq
         # The prior and the act's carry on the weights' device from the first step, as the filter's
         # and the act's outputs are from the second: one compiled act and filter, not two.
@@ -233,10 +258,12 @@ class Collector:
         obs, actions, means, covs = [], [], [belief.mean], [belief.cov]
         tips, qpos = [env.tip_pos.copy()], [env.state[:, 1:1 + nq].copy()]
         keys = jax.random.split(k_act, T)
-        memory = on_weights(self._compiled.init(B))
+        memory = on_weights(self._compiled.init(n_act))
         for t in range(T):
             seen = ObsInput(jnp.asarray(env.tip_pos, jnp.float32), jnp.int32(t), jnp.asarray(obs_raw, jnp.float32))
-            a, memory = self._compiled.act(params, belief, seen, memory, jax.random.split(keys[t], B))
+            a, memory = self._compiled.act(params, *acting(belief, seen, twins), memory,
+                                           jax.random.split(keys[t], n_act))
+            a = repeated(a, twins)
             # What the robot executes (its safety box); NaN actions would crash nothing in MuJoCo but
             # poison the episode: keep them recorded.
             a = env.executed_action(np.asarray(a)).astype(np.float32)

@@ -60,6 +60,14 @@ class LoopConfig:
     # is not a method: the hand-engineered policy codes the informative behaviour, so a run with it
     # asks only whether the model and planner learn to seek that behaviour once the data hold it.
     explore_method: str = "random"
+    # Twin episodes (beyond the paper; False = the paper): the second half of every collected batch
+    # of training episodes replays the first half's commanded actions, episode for episode, with the
+    # objects placed as there and the property (and the parameters drawn with it) drawn afresh.
+    # Where the finger touches nothing a pair's observations agree and their properties do not, so
+    # an estimator whose sigma falls without contact pays for it in the property NLL; where the
+    # finger pushes, the pair shows what the property changes. Env steps per iteration are the
+    # same (half as many motions); evaluations are never twinned.
+    twins: bool = False
     # mpc: CEM rounds (PlanConfig.cem_iterations) of the planner in the evaluations, periodic and
     # final, while the training episodes keep plan.cem_iterations (beyond the paper, whose planner
     # is the same everywhere; None = the paper). CEM re-evaluating a trained model helped it, while
@@ -90,6 +98,11 @@ class LoopConfig:
                              f"got {self.explore_episodes!r}")
         if self.explore_method not in ("random", "hand"):
             raise ValueError(f"LoopConfig.explore_method must be 'random' or 'hand', got {self.explore_method!r}")
+        if not isinstance(self.twins, bool):
+            raise ValueError(f"LoopConfig.twins must be true or false, got {self.twins!r}")
+        if self.twins and (self.batch % 2 or self.explore_episodes % 2):
+            raise ValueError(f"LoopConfig.twins pairs episodes: batch ({self.batch}) and explore_episodes "
+                             f"({self.explore_episodes}) must be even")
         if self.eval_cem_iterations is not None and not (
                 isinstance(self.eval_cem_iterations, int) and not isinstance(self.eval_cem_iterations, bool)
                 and self.eval_cem_iterations >= 0):
@@ -130,11 +143,12 @@ class LoopConfig:
         return math.ceil(self.steps / self.steps_per_iteration)
 
     def evaluation_config(self) -> "LoopConfig":
-        """The config of the evaluations' controller: this one, with plan.cem_iterations set to
-        eval_cem_iterations when that is set and the method is the planner."""
+        """The config of the evaluations' collector: this one without twins, with plan.cem_iterations
+        set to eval_cem_iterations when that is set and the method is the planner."""
+        config = dataclasses.replace(self, twins=False) if self.twins else self
         if self.eval_cem_iterations is None or self.method != "mpc":
-            return self
-        return dataclasses.replace(self, plan=self.plan.replace(cem_iterations=self.eval_cem_iterations))
+            return config
+        return dataclasses.replace(config, plan=self.plan.replace(cem_iterations=self.eval_cem_iterations))
 
     def env_overrides(self) -> dict:
         """The task-config fields this run changes: `env`, and episode_steps when set."""

@@ -24,7 +24,8 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from envs_mjx.robot import SENSOR_FT, SENSOR_JOINTS, SENSOR_TIP
-from envs_mjx.world import World, draw_episode, executed_action, initial_ctrl, noise_std, servo_ctrl, split_reset_key
+from envs_mjx.world import (World, draw_episode, executed_action, initial_ctrl, noise_std, servo_ctrl, split_reset_key,
+                            twin_keys)
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -62,7 +63,7 @@ class CBatchEnv:
         self._state_out = np.zeros((self.batch, self.substeps, self.nstate))
         self._sens_out = np.zeros((self.batch, self.substeps, m.nsensordata))
         self._ctrl = np.zeros((self.batch, self.substeps, m.nu))
-        self._sample = jax.jit(jax.vmap(lambda k: draw_episode(world, split_reset_key(k)[1])))
+        self._sample = jax.jit(jax.vmap(lambda k, kp: draw_episode(world, split_reset_key(k)[1], split_reset_key(kp)[1])))
         self._noise_std = np.asarray(noise_std(world), np.float64)
         self._runner = mj_rollout.Rollout(nthread=self.nthread)
         self.state = np.zeros((self.batch, self.nstate))
@@ -81,10 +82,11 @@ class CBatchEnv:
             pass
 
     # -- API -------------------------------------------------------------------------------------
-    def reset(self, key: jax.Array) -> np.ndarray:
-        """New episodes for the whole batch; returns obs f64[B, 13]."""
+    def reset(self, key: jax.Array, twins: bool = False) -> np.ndarray:
+        """New episodes for the whole batch; returns obs f64[B, 13]. twins: env i + B/2 takes env
+        i's object placement, with its own property (B even; MjxEnv.reset's place_key)."""
         keys = jax.random.split(key, self.batch)
-        prop, params, overrides, qpos, mocap_pos, mocap_quat = jax.device_get(self._sample(keys))
+        prop, params, overrides, qpos, mocap_pos, mocap_quat = jax.device_get(self._sample(keys, twin_keys(keys, twins)))
         base = self.world.model
         if base.nmocap and not (np.allclose(mocap_pos, self._scratch.mocap_pos, atol=1e-6)
                                 and np.allclose(mocap_quat, self._scratch.mocap_quat, atol=1e-6)):

@@ -75,10 +75,11 @@ class MjxEnv:
         obs, tip = clean_obs(sensordata)
         return obs + self._noise_std * jax.random.normal(key, obs.shape, obs.dtype), tip
 
-    def reset(self, key: jax.Array) -> State:
-        """New episode: property, model overrides and object placement drawn from `key`."""
+    def reset(self, key: jax.Array, place_key: jax.Array | None = None) -> State:
+        """New episode: property, model overrides and object placement drawn from `key`; with
+        `place_key` (another reset's key) the placement comes from that episode (its twin)."""
         key, k_ep, k_obs = split_reset_key(key)
-        ep = draw_episode(self.world, k_ep)
+        ep = draw_episode(self.world, k_ep, None if place_key is None else split_reset_key(place_key)[1])
         overrides = ep.overrides
         model = self._model(overrides)
         data = mjx.make_data(model)

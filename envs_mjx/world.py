@@ -52,6 +52,17 @@ def split_reset_key(key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     return key, k_ep, k_obs
 
 
+def twin_keys(keys: jax.Array, twins: bool) -> jax.Array:
+    """The placement keys of a batch's resets: `keys` itself, or with `twins` its first half twice
+    (env i + B/2 is placed as env i is). keys: key[B], B even where twins."""
+    if not twins:
+        return keys
+    if keys.shape[0] % 2:
+        raise ValueError(f"twin episodes need an even batch, got {keys.shape[0]}")
+    half = keys[: keys.shape[0] // 2]
+    return jnp.concatenate([half, half])
+
+
 class Episode(NamedTuple):
     """One episode's randomisation: prop f32[], episode_params {name: f32[...]}, model overrides
     {field: f32[...]}, reset qpos f32[nq], mocap_pos f32[nmocap,3], mocap_quat f32[nmocap,4]."""
@@ -64,10 +75,14 @@ class Episode(NamedTuple):
     mocap_quat: jax.Array
 
 
-def draw_episode(world: World, key: jax.Array) -> Episode:
-    """One episode's randomisation (pure JAX; both backends vmap it over the batch's keys)."""
+def draw_episode(world: World, key: jax.Array, place_key: jax.Array | None = None) -> Episode:
+    """One episode's randomisation (pure JAX; both backends vmap it over the batch's keys).
+    place_key: another episode's key, whose object placement this one takes while its property
+    (and the parameters drawn with it) come from `key`: that episode's twin (None = key)."""
     m = world.model
     k_prop, k_place = jax.random.split(key)
+    if place_key is not None:
+        k_place = jax.random.split(place_key)[1]
     prop, params = world.task.sample_episode(k_prop)
     prop = jnp.asarray(prop, jnp.float32)
     params = {k: jnp.asarray(v, jnp.float32) for k, v in params.items()}

@@ -235,7 +235,7 @@ def exploit(run_dir: str, overrides: list[str], episodes: int = 20) -> None:
     from activetouch.loop_config import apply_overrides
 
     run = Run.resume(run_dir)
-    config = apply_overrides(dataclasses.replace(run.config, method="mpc"), overrides).resolved()
+    config = apply_overrides(dataclasses.replace(run.config, method="mpc", twins=False), overrides).resolved()
     collector = Collector(config, episodes, run.rest_obs)
     collected = collector(run.state.inference_params, jax.random.key(123))
     row, _, _ = evaluate_episodes(run.state.inference_params, collected)

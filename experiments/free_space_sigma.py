@@ -43,7 +43,7 @@ def motion_rows(run: Run, motion: str, episodes: int, seed: int) -> list[tuple[s
     """The final model of `run` filtering `episodes` fresh episodes of `motion` (one of MOTIONS;
     the same key for every motion, so the same properties): [(label, row)], the motion's row and,
     for random waypoints with and without the informative contact, one row for each part."""
-    config = dataclasses.replace(run.config, method="random" if motion == "still" else motion).resolved()
+    config = dataclasses.replace(run.config, method="random" if motion == "still" else motion, twins=False).resolved()
     collector = Collector(config, episodes, run.rest_obs, still_controller() if motion == "still" else None)
     try:
         params = run.state.inference_params

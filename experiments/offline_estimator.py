@@ -6,7 +6,8 @@ first set alone, one epoch at a time (`steps_per_epoch` train steps, then a beli
 loop's inner step without collecting), and after each epoch prints the filter's final-step MAE as
 a fraction of the property's range (0.25 = always answering the middle) on the held-out episodes
 (with its bias, the mean signed error, and the correlation of estimate and truth) and on the
-training ones, and the mean final sigma (normalised units; the prior's is 0.3). It
+training ones, and the mean final sigma (a fraction of the range; the prior's is 0.3), over all
+held-out episodes and split by the task's informative contact (does sigma follow contact?). It
 separates "the data hold no property" (`property_information.py`) from "the estimator does not
 learn it" and from "it memorises the training episodes" (in-sample MAE falls, held-out does not).
 With `--hand-episodes N`, N of the training episodes are the hand-engineered policy's instead
@@ -17,6 +18,10 @@ data let it learn the hand's?
     python experiments/offline_estimator.py --task mass --motion random --epochs 10
     python experiments/offline_estimator.py --task mass --motion random --config train.seq_len=49
     python experiments/offline_estimator.py --task mass --motion random --hand-episodes 96
+    python experiments/offline_estimator.py --task mass --motion random --config twins=true
+
+With `--config twins=true` the training set is twin pairs (LoopConfig.twins: half the motions,
+each replayed with a fresh property); the held-out episodes are never twins.
 """
 
 from __future__ import annotations
@@ -61,6 +66,12 @@ def error_summary(estimate, truth, width: float) -> dict:
             "bias": error.mean(), "corr": np.corrcoef(estimate, truth)[0, 1]}
 
 
+def split_means(values, mask) -> str:
+    """'a / b': the mean of f64[B] `values` where bool[B] `mask` holds and where not ('-' for none)."""
+    mean = lambda v: f"{v.mean():.3f}" if v.size else "-"  # noqa: E731
+    return f"{mean(values[mask])} / {mean(values[~mask])}"
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--task", default="mass", choices=CPU_TASKS)
@@ -80,12 +91,13 @@ def main(argv=None) -> None:
     config = apply_overrides(cpu_config(args.task, args.motion, args.seed), args.config).resolved()
     low, high = config.task_config().property_range
     train = collect_episodes(args.task, args.motion, {}, args.train - args.hand_episodes, args.seed, args.config)
-    test = collect_episodes(args.task, args.motion, {}, args.test, args.seed + 1000, args.config)
+    untwinned = args.config + ["twins=false"]  # held-out episodes are never twins (LoopConfig.twins)
+    test = collect_episodes(args.task, args.motion, {}, args.test, args.seed + 1000, untwinned)
     sets = {"training": train, "held-out": test}
     if args.hand_episodes:
         hand = collect_episodes(args.task, "hand", {}, args.hand_episodes, args.seed + 2000, args.config)
         train = sets["training"] = Episodes.concatenate([train, hand])
-        sets["held-out hand"] = collect_episodes(args.task, "hand", {}, 100, args.seed + 3000, args.config)
+        sets["held-out hand"] = collect_episodes(args.task, "hand", {}, 100, args.seed + 3000, untwinned)
     for name, ep in sets.items():
         if not ep.finite.all():
             raise SystemExit(f"{(~ep.finite).sum()} {name} episodes hold NaN/inf; not training on them")
@@ -97,8 +109,10 @@ def main(argv=None) -> None:
     print(f"{args.task}, {args.motion}: {args.train} training episodes{mixed} and {args.test} held-out ones; "
           f"{config.train.steps_per_epoch} train steps per epoch; MAE / range")
     hand_column = " held-out hand MAE |" if args.hand_episodes else ""
-    print(f"| epoch | held-out MAE | +- SE | bias | corr | training MAE | mean final sigma |{hand_column} loss | s |")
-    print("|---|---|---|---|---|---|---|" + "---|" * (3 if args.hand_episodes else 2))
+    print(f"| epoch | held-out MAE | +- SE | bias | corr | training MAE | mean final sigma | sigma touched / "
+          f"untouched |{hand_column} loss | s |")
+    print("|---|---|---|---|---|---|---|---|" + "---|" * (3 if args.hand_episodes else 2))
+    touched = test.informative if test.informative is not None else np.zeros(args.test, bool)
     width = high - low
     start = time.time()
     for epoch in range(1, args.epochs + 1):
@@ -119,7 +133,8 @@ def main(argv=None) -> None:
         except FloatingPointError as err:
             raise SystemExit(f"epoch {epoch}: {err}") from None
         print(f"| {epoch} | {held_out['mae']:.3f} | {held_out['se']:.3f} | {held_out['bias']:+.3f} | {held_out['corr']:+.2f} "
-              f"| {in_sample['mae']:.3f} | {sigma.mean():.3f} |{hand_mae} {history[-1]['loss']:.2f} "
+              f"| {in_sample['mae']:.3f} | {sigma.mean():.3f} | {split_means(sigma, touched)} |{hand_mae} "
+              f"{history[-1]['loss']:.2f} "
               f"| {time.time() - start:.0f} |", flush=True)
 
 

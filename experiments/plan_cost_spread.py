@@ -37,7 +37,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=77, help="key of the collected episodes")
     args = p.parse_args()
     run = Run.resume(args.run_dir)
-    config = dataclasses.replace(run.config, method="mpc").resolved()
+    config = dataclasses.replace(run.config, method="mpc", twins=False).resolved()
     if max(args.steps) >= config.horizon:
         p.error(f"--steps must be < the episode length {config.horizon}")
     params = run.state.inference_params
