@@ -131,9 +131,16 @@ class Run:
 
     # -- pieces -------------------------------------------------------------------------------
     @property
+    def method_config(self) -> LoopConfig:
+        """The config of the method's own training episodes: the planner's are twinned only with
+        twin_planner_episodes."""
+        cfg = self.config
+        return dataclasses.replace(cfg, twins=cfg.twins and (cfg.method != "mpc" or cfg.twin_planner_episodes))
+
+    @property
     def collector(self) -> Collector:
         if self._collector is None:
-            self._collector = Collector(self.config, self.config.batch, self.rest_obs)
+            self._collector = Collector(self.method_config, self.config.batch, self.rest_obs)
         return self._collector
 
     @property
@@ -149,10 +156,11 @@ class Run:
     @property
     def mixed_collectors(self) -> tuple[Collector, Collector]:
         """(planner, exploring controller) collectors of a planning run's later iterations: batch -
-        explore_episodes and explore_episodes episodes."""
+        explore_episodes and explore_episodes episodes (the planner's twinned only with
+        twin_planner_episodes)."""
         if self._mixed is None:
             cfg, k = self.config, self.config.explore_episodes
-            self._mixed = (Collector(cfg, cfg.batch - k, self.rest_obs),
+            self._mixed = (Collector(self.method_config, cfg.batch - k, self.rest_obs),
                            Collector(dataclasses.replace(cfg, method=cfg.explore_method), k, self.rest_obs))
         return self._mixed
 

@@ -68,6 +68,10 @@ class LoopConfig:
     # finger pushes, the pair shows what the property changes. Env steps per iteration are the
     # same (half as many motions); evaluations are never twinned.
     twins: bool = False
+    # mpc with twins: whether the planner's training episodes are twinned too (True), or only the
+    # exploring controller's (False: explore_steps and explore_episodes), which keeps every planned
+    # episode the planner's own.
+    twin_planner_episodes: bool = True
     # mpc: CEM rounds (PlanConfig.cem_iterations) of the planner in the evaluations, periodic and
     # final, while the training episodes keep plan.cem_iterations (beyond the paper, whose planner
     # is the same everywhere; None = the paper). CEM re-evaluating a trained model helped it, while
@@ -98,8 +102,9 @@ class LoopConfig:
                              f"got {self.explore_episodes!r}")
         if self.explore_method not in ("random", "hand"):
             raise ValueError(f"LoopConfig.explore_method must be 'random' or 'hand', got {self.explore_method!r}")
-        if not isinstance(self.twins, bool):
-            raise ValueError(f"LoopConfig.twins must be true or false, got {self.twins!r}")
+        for name in ("twins", "twin_planner_episodes"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"LoopConfig.{name} must be true or false, got {getattr(self, name)!r}")
         if self.twins and (self.batch % 2 or self.explore_episodes % 2):
             raise ValueError(f"LoopConfig.twins pairs episodes: batch ({self.batch}) and explore_episodes "
                              f"({self.explore_episodes}) must be even")

@@ -1,6 +1,7 @@
 """Twin episodes (LoopConfig.twins): the second half of a collected batch repeats the first half's
 commands with the objects placed as there and the property drawn afresh; evaluations are never
-twinned; a batch that cannot be paired is refused before anything compiles."""
+twinned, and the planner's episodes only with twin_planner_episodes; a batch that cannot be paired is
+refused before anything compiles."""
 
 import dataclasses
 
@@ -10,7 +11,7 @@ import pytest
 
 import envs_mjx
 from activetouch.collect import Collector, rest_observation
-from activetouch.loop_config import LoopConfig
+from activetouch.loop import Run
 from activetouch.models import init_params
 from envs_mjx.world import draw_episode, twin_keys
 
@@ -78,3 +79,16 @@ def test_mjx_twin_collection_draws_what_the_c_backend_draws():
     np.testing.assert_allclose(ep.prop, ep_c.prop, rtol=1e-6)  # the same twins' properties
     np.testing.assert_allclose(ep.actions[2:, 0], ep.actions[:2, 0], atol=1e-6)  # the same first commands
     assert np.all(ep.prop[2:] != ep.prop[:2])
+
+
+@pytest.mark.parametrize("planner_twinned", [True, False])
+def test_the_planners_episodes_are_twinned_only_with_twin_planner_episodes(tmp_path, planner_twinned):
+    config = dataclasses.replace(TINY, batch=4, explore_episodes=2, twins=True, twin_planner_episodes=planner_twinned)
+    run = Run.create(config, str(tmp_path / "run"))
+    try:
+        planner, explorer = run.mixed_collectors
+        assert planner.config.twins is planner_twinned and run.collector.config.twins is planner_twinned
+        assert explorer.config.twins and run.explore_collector.config.twins
+        assert not run.eval_collector.config.twins
+    finally:
+        run.close()
