@@ -180,8 +180,9 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be a positive int, got {value!r}")
         if not (isinstance(self.decay_steps, int) and self.decay_steps >= 0):
             raise ValueError(f"TrainConfig.decay_steps must be an int >= 0, got {self.decay_steps!r}")
-        if not 0 <= self.ema_decay < 1:
-            raise ValueError(f"TrainConfig.ema_decay must be in [0, 1), got {self.ema_decay!r}")
+        if not (isinstance(self.ema_decay, (int, float)) and not isinstance(self.ema_decay, bool)
+                and 0 <= self.ema_decay < 1):
+            raise ValueError(f"TrainConfig.ema_decay must be a number in [0, 1) (0: no average), got {self.ema_decay!r}")
         if not isinstance(self.refilter_start, bool):
             raise ValueError(f"TrainConfig.refilter_start must be True or False, got {self.refilter_start!r}")
         if not (isinstance(self.max_skipped, int) and self.max_skipped >= 0):

@@ -1,21 +1,28 @@
 """`make demo`: the paper's method end to end on a 2-core CPU in minutes (height task).
 
 Trains the learned EKF + information-gathering MPC from scratch (C-MuJoCo backend, a CPU-sized
-config: `activetouch.presets.demo_config()`), and, in the same run, the random-policy + estimator baseline with the
-same budget and the same evaluation episodes. Prints the MAE per evaluation of both (10 episodes,
-the paper's protocol), then a final evaluation of both on `final_episodes` (default 100) fresh
-episodes, the same properties for both, with standard errors: the verdict "mpc below random"
-uses it, because 10 episodes cannot separate MAEs a few millimetres apart. Writes metrics.jsonl
-per run, the MAE-vs-env-steps figure and the final episode's belief figure (and a frame strip
-where an OpenGL backend is available) under `out_dir`.
+config: `activetouch.presets.demo_config()`), and, side by side in a second process, the
+random-policy + estimator baseline (random waypoints: the planner's candidate distribution
+without the planner) with the same budget and the same evaluation episodes. Prints the MAE per
+evaluation of both (10 episodes, the paper's protocol), then a final evaluation of both on
+`final_episodes` (default 100) fresh episodes, the same properties for both, with standard
+errors: the verdict "mpc below random" uses it, because 10 episodes cannot separate MAEs a few
+millimetres apart. Writes metrics.jsonl and final.json per run, the MAE-vs-env-steps figure and
+the final episode's belief figure (and a frame strip where an OpenGL backend is available) under
+`out_dir`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
+import multiprocessing
 import os
 import shutil
+import signal
+import sys
+import threading
 import time
 
 import numpy as np
@@ -114,30 +121,88 @@ def final_evaluation(run, episodes: int, return_episodes: bool = False):
     return (summary, collected, per_episode) if return_episodes else summary
 
 
+def _train_and_evaluate(method: str, config, out_dir: str, final_episodes: int) -> None:
+    """Trains `method`'s run from scratch into out_dir/method (its metrics.jsonl), printing each
+    evaluation row, then evaluates it on `final_episodes` fresh episodes into
+    out_dir/method/final.json."""
+    from activetouch.loop import Run
+
+    print(f"[{method}] training {config.steps} env steps ({config.iterations} iterations of {config.batch} "
+          f"episodes x {config.horizon} steps), evaluating every {config.eval_every} env steps", flush=True)
+    run = Run.create(config, os.path.join(out_dir, method))
+
+    def show(r):
+        print(f"[{method}] env_steps {r['env_steps']:6d}  MAE {r['mae']:.4f} m +- {r['mae_std']:.4f}  "
+              f"NLL {r['nll']:.2f}  top contact {r['contact_rate']:.0%}  wall {r['wall_s']:.0f} s", flush=True)
+
+    try:
+        run.train(progress=False, on_row=show)
+        final = final_evaluation(run, final_episodes)
+    finally:
+        run.close()
+    path = os.path.join(out_dir, method, "final.json")
+    with open(path + ".tmp", "w") as f:
+        json.dump(final, f)
+    os.replace(path + ".tmp", path)
+
+
+def train_side_by_side(configs: dict, out_dir: str, final_episodes: int) -> tuple[dict, dict]:
+    """Runs `_train_and_evaluate` for each method of `configs` ({method: LoopConfig}) at once, each
+    in its own spawned process (one run keeps about 1.7 of 2 cores busy; two Orbax checkpointers in
+    one process collide). If one fails, stops the others and raises; Ctrl-C or a SIGTERM to this
+    process stops them too. Returns ({method: evaluation rows}, {method: final evaluation}), read
+    back from out_dir/<method>/."""
+    from multiprocessing.connection import wait
+
+    from activetouch.plots import read_metrics
+
+    context = multiprocessing.get_context("spawn")  # a forked child would inherit XLA's threads and locks
+    procs = {m: context.Process(target=_train_and_evaluate, args=(m, c, out_dir, final_episodes), name=f"demo-{m}")
+             for m, c in configs.items()}
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    if in_main_thread:  # a SIGTERM to this process stops the children too (below), as Ctrl-C does
+        previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    try:
+        for proc in procs.values():
+            proc.start()
+        pending = dict(procs)
+        while pending:
+            wait([proc.sentinel for proc in pending.values()])
+            for method, proc in list(pending.items()):
+                if proc.exitcode is None:
+                    continue
+                del pending[method]
+                if proc.exitcode != 0:
+                    raise RuntimeError(f"demo: the {method} run failed (exit code {proc.exitcode}; its error is above)")
+    finally:
+        for proc in procs.values():
+            if proc.is_alive():
+                proc.terminate()
+            if proc.pid is not None:
+                proc.join()
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)
+    finals = {}
+    for method in configs:
+        with open(os.path.join(out_dir, method, "final.json")) as f:
+            finals[method] = json.load(f)
+    return {m: read_metrics(os.path.join(out_dir, m)) for m in configs}, finals
+
+
 def main(seed: int = 0, out_dir: str = "runs/demo", final_episodes: int = 100,
          config_overrides: tuple[str, ...] = (), **overrides) -> dict:
     """The demo; `config_overrides`: `key=value` overrides of demo_config (the CLI's --config),
-    `overrides`: LoopConfig fields; both apply to both methods."""
-    from activetouch.loop import Run
+    `overrides`: LoopConfig fields; both apply to both methods, which train side by side
+    (train_side_by_side), each as deterministic as alone."""
     from activetouch.loop_config import apply_overrides
 
     t_start = time.perf_counter()
     shutil.rmtree(out_dir, ignore_errors=True)
-    results, finals = {}, {}
-    print("activetouch demo: height task, learned EKF + information-gathering MPC vs random policy + estimator")
-    for method in ("mpc", "random"):
-        config = dataclasses.replace(apply_overrides(demo_config(method, seed), list(config_overrides)), **overrides)
-        print(f"[{method}] training {config.steps} env steps ({config.iterations} iterations of {config.batch} "
-              f"episodes x {config.horizon} steps), evaluating every {config.eval_every} env steps")
-        run = Run.create(config, os.path.join(out_dir, method))
-
-        def show(r, method=method):
-            print(f"[{method}] env_steps {r['env_steps']:6d}  MAE {r['mae']:.4f} m +- {r['mae_std']:.4f}  "
-                  f"NLL {r['nll']:.2f}  top contact {r['contact_rate']:.0%}  wall {r['wall_s']:.0f} s", flush=True)
-
-        results[method] = run.train(progress=False, on_row=show)
-        finals[method] = final_evaluation(run, final_episodes)
-        run.close()
+    configs = {m: dataclasses.replace(apply_overrides(demo_config(m, seed), list(config_overrides)), **overrides)
+               for m in ("mpc", "random")}  # a bad override fails here, before anything compiles
+    print("activetouch demo: height task, learned EKF + information-gathering MPC vs random policy + estimator, "
+          "trained side by side")
+    results, finals = train_side_by_side(configs, out_dir, final_episodes)
     print()
     print(_table(results))
     last = {m: rows[-1]["mae"] for m, rows in results.items()}

@@ -3,6 +3,8 @@
 a comment says so.
 
     cpu_config(task, method, seed, steps=None) -> LoopConfig
+    demo_config(method, seed) -> LoopConfig       (`make demo`)
+    walk_demo_config(method, seed) -> LoopConfig  (the demo before 2026-12-23)
 """
 
 from __future__ import annotations
@@ -23,7 +25,8 @@ CPU_STEPS = 48_000  # env steps per sweep run: 60 iterations of 16 episodes x 50
 # with 10, the hand policy's estimator found h* there and drifted back towards the range's middle
 # by the last step (0.0190 m on the 100 final episodes, seed 0); with 40, 0.0018 m (README "Toppling").
 SEQ_LEN = {"toppling": 40}
-DEMO_STEPS = 16_000  # env steps per demo run (20 iterations), so that mpc and random fit in 10 minutes
+DEMO_STEPS = 19_200  # env steps per demo run (24 iterations), so that mpc and random fit in 10 minutes
+WALK_DEMO_STEPS = 16_000  # env steps per run of the demo before 2026-12-23 (walk_demo_config)
 
 
 def cpu_config(task: str = "height", method: str = "mpc", seed: int = 0, steps: int | None = None) -> LoopConfig:
@@ -74,12 +77,22 @@ def cpu_config(task: str = "height", method: str = "mpc", seed: int = 0, steps: 
 
 
 def demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:
-    """`make demo`'s config: the height task's CPU config at DEMO_STEPS env steps, with 100 train
-    steps per iteration, the default loss weight (alpha 0.1), no exploration and the paper's
-    random-walk candidates, so that it runs in minutes. (At this budget waypoint candidates lose
-    to random waypoints: README "The demo".)"""
+    """`make demo`'s config: the height task's CPU config at DEMO_STEPS env steps (evaluated every
+    1,600), acting, planning and evaluating with a moving average of the weights
+    (`TrainConfig.ema_decay=0.999`, beyond the paper). The average is not the sweep's preset: on
+    height it took the planner below random waypoints by 5.0-8.7 standard errors in all six
+    48k-step draws, on toppling it made the planner worse than random waypoints (README "A moving
+    average of the weights")."""
     config = cpu_config("height", method, seed, steps=DEMO_STEPS)
+    return dataclasses.replace(config, eval_every=1_600, train=dataclasses.replace(config.train, ema_decay=0.999))
+
+
+def walk_demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:
+    """The demo's config before 2026-12-23 (the issue's diagnosis and README "With the paper's
+    random-walk candidates" used it): the height task's CPU config at WALK_DEMO_STEPS env steps,
+    with 100 train steps per iteration, the default loss weight (alpha 0.1), no exploration and the
+    paper's random-walk candidates."""
+    config = cpu_config("height", method, seed, steps=WALK_DEMO_STEPS)
     return dataclasses.replace(config, explore_steps=0, explore_episodes=0,
                                train=dataclasses.replace(config.train, steps_per_epoch=100, loss=LossConfig()),
                                plan=config.plan.replace(candidates="walk"))
-

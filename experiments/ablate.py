@@ -5,8 +5,9 @@ model on 100 fresh episodes (the same properties for every method of a seed).
     python experiments/ablate.py --task height --method mpc --seed 0 \
         --config train.loss.open_loop_weight=0.1 --config plan.action_correlation=0.9
 
---base demo starts from `make demo`'s 16,000-step config instead (height only; the CPU preset of
-the README's 16k variants table).
+--base demo starts from `make demo`'s config instead (`presets.demo_config`), --base walk-demo
+from the demo's config before 2026-12-23 (`presets.walk_demo_config`: 16,000 env steps, random-walk
+candidates; the CPU preset of the README's 16k variants table); both height only.
 
 Prints one JSON line: the overrides, the final mae, mae_se, contact_rate, final_sigma,
 coverage_2sigma (the fraction of final errors within 2 sigma), eval_nan_episodes (final episodes
@@ -30,7 +31,7 @@ from activetouch.demo import final_evaluation
 from activetouch.loop import Run
 from activetouch.loop_config import apply_overrides
 from activetouch.plots import read_metrics
-from activetouch.presets import cpu_config, demo_config
+from activetouch.presets import cpu_config, demo_config, walk_demo_config
 
 
 def main() -> None:
@@ -41,12 +42,15 @@ def main() -> None:
     p.add_argument("--config", action="append", default=[], help="key=value override (repeatable)")
     p.add_argument("--final-episodes", type=int, default=100)
     p.add_argument("--runs", default=os.path.join("runs", "ablate"))
-    p.add_argument("--base", choices=("sweep", "demo"), default="sweep",
-                   help="the config the overrides change: the sweep's CPU preset or the demo's (height)")
+    p.add_argument("--base", choices=("sweep", "demo", "walk-demo"), default="sweep",
+                   help="the config the overrides change: the sweep's CPU preset, the demo's or the demo's before (height)")
     args = p.parse_args()
-    if args.base == "demo" and args.task != "height":
-        p.error("--base demo is the height task's demo config; use --task height")
-    base = cpu_config(args.task, args.method, args.seed) if args.base == "sweep" else demo_config(args.method, args.seed)
+    if args.base != "sweep" and args.task != "height":
+        p.error(f"--base {args.base} is a height config; use --task height")
+    bases = {"sweep": lambda: cpu_config(args.task, args.method, args.seed),
+             "demo": lambda: demo_config(args.method, args.seed),
+             "walk-demo": lambda: walk_demo_config(args.method, args.seed)}
+    base = bases[args.base]()
     config = apply_overrides(base, args.config)
     name = "_".join([args.task, args.method, f"seed{args.seed}", args.base] + [o.replace("=", "-") for o in args.config])
     run = Run.open(config, os.path.join(args.runs, name[:200]))  # resumes an interrupted run

@@ -25,9 +25,10 @@ does the model imagine the information of the contacts the planner makes?
 onestep: on the hand-engineered episodes, the model's one-step predicted F/T features (from the
 real filter's belief one step before) against the real ones over the contact steps: is the open-loop
 blindness in the dynamics or in the observation model?
-mixed: trains the demo config on hand-engineered and random iterations alternately (16k env
-steps) into OUT_DIR, then prints its MAE on 10 hand-policy evaluation episodes: a model that has
-seen the informative contact in half its data and the rest of the box in the other half.
+mixed: trains the demo's config before 2026-12-23 (presets.walk_demo_config) on hand-engineered
+and random iterations alternately (16k env steps) into OUT_DIR, then prints its MAE on 10
+hand-policy evaluation episodes: a model that has seen the informative contact in half its data
+and the rest of the box in the other half.
 
 exploit: RUN_DIR's model (e.g. trained on hand-engineered or random episodes) driven by the
 planner on 20 fresh episodes: the MAE, the mean final sigma, the informative-contact rate and
@@ -50,7 +51,7 @@ import numpy as np
 import envs_mjx
 from activetouch import filter as F
 from activetouch.belief_rollout import RolloutNoise, _world_step, belief_log_sigmas
-from activetouch.demo import demo_config
+from activetouch.presets import walk_demo_config
 from activetouch.collect import obs_features
 from activetouch.loop import Run
 from activetouch.mpc import sample_candidates
@@ -64,7 +65,7 @@ def reach(horizon: int, episodes: int) -> None:
     env = envs_mjx.make("height", backend="c", batch=episodes, nthread=2)
     for rho in (0.0, 0.8, 0.9, 0.95):
         env.reset(jax.random.key(100))
-        cfg = dataclasses.replace(demo_config("mpc"), plan=demo_config().plan.replace(
+        cfg = dataclasses.replace(walk_demo_config("mpc"), plan=walk_demo_config().plan.replace(
             horizon=horizon, action_correlation=rho)).resolved().plan
         keys = jax.random.split(jax.random.key(7), episodes)
         tip0 = jnp.asarray(env.tip_pos, jnp.float32)
@@ -213,7 +214,7 @@ def mixed(out_dir: str, overrides: list[str]) -> None:
     from activetouch.collect import Collector
     from activetouch.loop_config import apply_overrides
 
-    config = apply_overrides(demo_config("hand", 0), overrides)
+    config = apply_overrides(walk_demo_config("hand", 0), overrides)
     run = Run.create(config, out_dir)
     hand = run.collector
     random = Collector(dataclasses.replace(run.config, method="random"), config.batch, run.rest_obs)

@@ -275,6 +275,48 @@ def test_demo_beats_the_random_policy_plus_estimator(tmp_path):
     assert (tmp_path / "demo" / "mae_vs_env_steps.png").exists() and (tmp_path / "demo" / "episode_belief.png").exists()
 
 
+# demo_config shrunk to TINY's sizes (the demo's waypoint candidates, exploration and average kept)
+TINY_DEMO = ["steps=60", "batch=4", "episode_steps=10", "eval_every=30", "eval_episodes=3", "buffer_episodes=12",
+             "nthread=1", "explore_steps=20", "explore_episodes=2", "model.latent_dim=8", "model.hidden_dim=16",
+             "train.batch_size=4", "train.seq_len=4", "train.refresh_chunk=12", "train.steps_per_epoch=4",
+             "plan.num_candidates=8", "plan.horizon=3"]
+
+
+@pytest.mark.slow  # ~2 min: four runs, two of them in spawned processes
+def test_the_demo_trains_both_methods_side_by_side_as_each_alone(tmp_path):
+    """demo.main trains mpc and random in two threads: each run's metrics.jsonl (wall times
+    aside) and final.json equal the same method's run trained alone."""
+    from activetouch.demo import _train_and_evaluate, demo_config, main
+    from activetouch.metrics import comparable
+
+    def read(out, method):
+        with open(out / method / "metrics.jsonl") as f:
+            rows = [comparable(json.loads(line)) for line in f]
+        with open(out / method / "final.json") as f:
+            return rows, json.load(f)
+
+    result = main(out_dir=str(tmp_path / "both"), final_episodes=3, config_overrides=tuple(TINY_DEMO))
+    for method in ("mpc", "random"):
+        _train_and_evaluate(method, apply_overrides(demo_config(method), TINY_DEMO), str(tmp_path / "alone"), 3)
+        both, alone = read(tmp_path / "both", method), read(tmp_path / "alone", method)
+        assert len(both[0]) == 3 and both == alone
+        assert both[1]["mae"] == result["final"][method]["mae"] and both[1]["episodes"] == 3
+    assert result["final"]["mpc"]["truth"] == result["final"]["random"]["truth"]
+
+
+@pytest.mark.slow  # ~20 s: two spawned processes
+def test_the_demo_stops_the_other_run_when_one_fails(tmp_path):
+    import multiprocessing
+
+    from activetouch.demo import demo_config, train_side_by_side
+
+    (tmp_path / "random").write_text("a file where the random run's directory would go")
+    configs = {m: apply_overrides(demo_config(m), TINY_DEMO) for m in ("mpc", "random")}
+    with pytest.raises(RuntimeError, match="the random run failed"):
+        train_side_by_side(configs, str(tmp_path), 3)
+    assert not multiprocessing.active_children() and not (tmp_path / "mpc" / "final.json").exists()
+
+
 def test_random_controller_accepts_a_cem_plan_config():
     """The random baseline shares the run's PlanConfig; a CEM config must not break its one-step draw."""
     from activetouch.controllers import ObsInput, make_controller

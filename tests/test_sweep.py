@@ -43,6 +43,27 @@ def test_summary_gives_the_gap_to_random_in_standard_errors_and_the_ratio_to_han
     assert sweep.gap_in_se(exact, dict(exact, mae=0.008)) == float("-inf") and sweep.gap_in_se(exact, exact) == 0.0
 
 
+# README "The demo": these overrides of demo_config give the demo's config before 2026-12-23
+WALK_DEMO_OVERRIDES = ["steps=16000", "train.ema_decay=0", "plan.candidates=walk", "explore_steps=0",
+                       "explore_episodes=0", "train.steps_per_epoch=100", "train.loss.alpha=0.1"]
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize("method", ["mpc", "random"])
+def test_the_demo_is_the_sweeps_height_config_with_the_average_and_the_readmes_overrides_give_the_one_before(method):
+    import dataclasses
+
+    from activetouch.loop_config import apply_overrides
+    from activetouch.presets import DEMO_STEPS, cpu_config, demo_config, walk_demo_config
+
+    demo, sweep_height = demo_config(method, 3), cpu_config("height", method, 3)
+    assert demo.steps == DEMO_STEPS <= sweep_height.steps and demo.train.ema_decay == 0.999
+    assert dataclasses.replace(demo, steps=sweep_height.steps, eval_every=sweep_height.eval_every,
+                               train=dataclasses.replace(demo.train, ema_decay=0.0)) == sweep_height
+    assert apply_overrides(demo, WALK_DEMO_OVERRIDES) == walk_demo_config(method, 3)
+    assert walk_demo_config(method, 3).plan.candidates == "walk"
+
+
 @pytest.mark.fast
 def test_demo_verdict_line_gives_the_unpaired_and_the_paired_gap():
     from activetouch.demo import _final_line

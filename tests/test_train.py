@@ -136,8 +136,9 @@ def test_weight_average_follows_the_trained_params_and_skips_with_them():
     bad = batch.replace(obs=batch.obs.at[0, 0, 0].set(jnp.nan))
     skipped, _ = STEP(after, bad, jax.random.key(2))
     jax.tree.map(np.testing.assert_array_equal, after.average, skipped.average)
-    with pytest.raises(ValueError, match="ema_decay"):
-        TrainConfig(ema_decay=1.0)
+    for bad in (1.0, None, "0.9"):  # out of range, or not a number (e.g. --config train.ema_decay=none)
+        with pytest.raises(ValueError, match="ema_decay"):
+            TrainConfig(ema_decay=bad)
 
 
 @pytest.mark.fast
