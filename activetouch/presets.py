@@ -77,14 +77,16 @@ def cpu_config(task: str = "height", method: str = "mpc", seed: int = 0, steps: 
 
 
 def demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:
-    """`make demo`'s config: the height task's CPU config at DEMO_STEPS env steps (evaluated every
-    1,600), acting, planning and evaluating with a moving average of the weights
-    (`TrainConfig.ema_decay=0.999`, beyond the paper). The average is not the sweep's preset: on
+    """`make demo`'s config: the height task's CPU config at DEMO_STEPS env steps, evaluated every
+    3,200 (the evaluations do not change the training: with evaluations every 1,600 and every
+    4,800 its MAE at 4,800, 9,600, 14,400 and 19,200 env steps agreed to the last bit), acting,
+    planning and evaluating with a moving average of the weights (`TrainConfig.ema_decay=0.999`,
+    beyond the paper). The average is not the sweep's preset: on
     height it took the planner below random waypoints by 5.0-8.7 standard errors in all six
     48k-step draws, on toppling it made the planner worse than random waypoints (README "A moving
     average of the weights")."""
     config = cpu_config("height", method, seed, steps=DEMO_STEPS)
-    return dataclasses.replace(config, eval_every=1_600, train=dataclasses.replace(config.train, ema_decay=0.999))
+    return dataclasses.replace(config, eval_every=3_200, train=dataclasses.replace(config.train, ema_decay=0.999))
 
 
 def walk_demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:

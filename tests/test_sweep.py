@@ -44,7 +44,7 @@ def test_summary_gives_the_gap_to_random_in_standard_errors_and_the_ratio_to_han
 
 
 # README "The demo": these overrides of demo_config give the demo's config before 2026-12-23
-WALK_DEMO_OVERRIDES = ["steps=16000", "train.ema_decay=0", "plan.candidates=walk", "explore_steps=0",
+WALK_DEMO_OVERRIDES = ["steps=16000", "eval_every=1600", "train.ema_decay=0", "plan.candidates=walk", "explore_steps=0",
                        "explore_episodes=0", "train.steps_per_epoch=100", "train.loss.alpha=0.1"]
 
 
