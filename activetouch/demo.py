@@ -182,11 +182,11 @@ def train_side_by_side(configs: dict, out_dir: str, final_episodes: int) -> tupl
                 proc.join()
         if in_main_thread:
             signal.signal(signal.SIGTERM, previous)
-    finals = {}
-    for method in configs:
+    def final(method):
         with open(os.path.join(out_dir, method, "final.json")) as f:
-            finals[method] = json.load(f)
-    return {m: read_metrics(os.path.join(out_dir, m)) for m in configs}, finals
+            return json.load(f)
+
+    return {m: read_metrics(os.path.join(out_dir, m)) for m in configs}, {m: final(m) for m in configs}
 
 
 def main(seed: int = 0, out_dir: str = "runs/demo", final_episodes: int = 100,

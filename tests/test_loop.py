@@ -284,8 +284,8 @@ TINY_DEMO = ["steps=60", "batch=4", "episode_steps=10", "eval_every=30", "eval_e
 
 @pytest.mark.slow  # ~2 min: four runs, two of them in spawned processes
 def test_the_demo_trains_both_methods_side_by_side_as_each_alone(tmp_path):
-    """demo.main trains mpc and random in two threads: each run's metrics.jsonl (wall times
-    aside) and final.json equal the same method's run trained alone."""
+    """demo.main trains mpc and random in two spawned processes: each run's metrics.jsonl (wall
+    times aside) and final.json equal the same method's run trained alone in this process."""
     from activetouch.demo import _train_and_evaluate, demo_config, main
     from activetouch.metrics import comparable
 
