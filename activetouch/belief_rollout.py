@@ -381,7 +381,8 @@ def belief_log_sigmas(
 
 def belief_log_sigmas_reference(params, belief, x0, actions, noise: RolloutNoise) -> jax.Array:
     """The same quantity computed with `activetouch.filter.predict`/`update` (full (n+1)^2
-    covariance every step, world simulated every step). The fused version is tested against it."""
+    covariance every step, world simulated every step; the unscented filter's where
+    ModelConfig.filter is "ukf"). The fused version is tested against it."""
     from activetouch import filter as ekf
 
     c = params.config

@@ -18,6 +18,9 @@ def _check_positive(obj, names: tuple[str, ...]) -> None:
             raise ValueError(f"{type(obj).__name__}.{name} must be > 0, got {value!r}")
 
 
+FILTERS = ("ekf", "ukf")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """World model sizes, noise floors, property range and filter numerics.
@@ -60,6 +63,13 @@ class ModelConfig:
     cov_jitter: float = 1e-6  # diagonal boost added to the innovation covariance S before Cholesky
     joseph_update: bool = False  # covariance update in Joseph form (O(n^3) more work, more robust)
     dtype: str = "float32"  # "float32" or "float64" (float64 needs jax x64 enabled)
+    # The estimator's filter: "ekf", the paper's (analytic Jacobians at the mean), or "ukf", the
+    # unscented variant of activetouch/ukf.py (beyond the paper; sigma points at +- sqrt(N) sigma,
+    # so a property whose effect is a threshold, like toppling's, is felt away from the mean).
+    # Training, the refresh, acting and evaluating all use it, and the planner's reference
+    # rollout (activetouch/belief_rollout.py); its fused rollout is the EKF's, so LoopConfig
+    # refuses "ukf" with the planner unless plan.rollout.implementation is "reference".
+    filter: str = "ekf"
 
     def __post_init__(self):
         for name in ("latent_dim", "obs_dim", "action_dim", "hidden_dim", "n_layers"):
@@ -91,6 +101,8 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.cov_jitter must be >= 0, got {self.cov_jitter!r}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"ModelConfig.dtype must be 'float32' or 'float64', got {self.dtype!r}")
+        if self.filter not in FILTERS:
+            raise ValueError(f"ModelConfig.filter must be one of {', '.join(FILTERS)}, got {self.filter!r}")
 
     @property
     def state_dim(self) -> int:

@@ -124,7 +124,8 @@ def final_evaluation(run, episodes: int, return_episodes: bool = False):
 def _train_and_evaluate(method: str, config, out_dir: str, final_episodes: int) -> None:
     """Trains `method`'s run from scratch into out_dir/method (its metrics.jsonl), printing each
     evaluation row, then evaluates it on `final_episodes` fresh episodes into
-    out_dir/method/final.json."""
+    out_dir/method/final.json (with the task, method, seed, env steps and machine, as the sweep's)."""
+    from activetouch import machine
     from activetouch.loop import Run
 
     print(f"[{method}] training {config.steps} env steps ({config.iterations} iterations of {config.batch} "
@@ -137,7 +138,8 @@ def _train_and_evaluate(method: str, config, out_dir: str, final_episodes: int) 
 
     try:
         run.train(progress=False, on_row=show)
-        final = final_evaluation(run, final_episodes)
+        final = {"task": config.task, "method": method, "seed": config.seed, **final_evaluation(run, final_episodes),
+                 "env_steps": run.counters.env_steps, "machine": machine.describe()}
     finally:
         run.close()
     path = os.path.join(out_dir, method, "final.json")

@@ -13,7 +13,8 @@ i.e. the learned `activetouch.models.Params`, or an exact system from `activetou
 All functions are pure and jit/vmap-able; batching is the caller's `jax.vmap`, and they follow
 the dtype of their inputs (float32 by default, float64 under jax x64 for checks). Shapes are
 checked at trace time (a ValueError naming the argument, before compilation). An unscented
-variant with the same interface is in activetouch/ukf.py.
+variant with the same interface is in activetouch/ukf.py; `predict` and `update` (and so every
+function here built on them) hand over to it where `ModelConfig.filter` is "ukf".
 
 Numerics: covariances are symmetrised after every step; the update uses a Cholesky factor of the
 innovation covariance S (+ cov_jitter * I), never an explicit inverse; the covariance update is
@@ -144,6 +145,10 @@ def update_from_linearisation(
 def predict(params, belief: Belief, action: jax.Array) -> Belief:
     """b_{t-1} -> b-bar_t under action a_{t-1}: f32[A]."""
     c = _config(params)
+    if c.filter == "ukf":
+        from activetouch import ukf
+
+        return ukf.predict(params, belief, action)
     _check_belief(c, belief)
     _check_shape("action", action, (c.action_dim,))
     n = c.latent_dim
@@ -155,6 +160,10 @@ def predict(params, belief: Belief, action: jax.Array) -> Belief:
 def update(params, belief: Belief, obs: jax.Array) -> Belief:
     """b-bar_t -> b_t given the observation o_t: f32[D]."""
     c = _config(params)
+    if c.filter == "ukf":
+        from activetouch import ukf
+
+        return ukf.update(params, belief, obs)
     _check_belief(c, belief)
     _check_shape("obs", obs, (c.obs_dim,))
     o_pred, h_s, r_std = params.linearise_observation(belief.mean[: c.latent_dim])

@@ -115,6 +115,9 @@ class LoopConfig:
                              f"got {self.eval_cem_iterations!r}")
         if self.method not in methods():
             raise ValueError(f"LoopConfig.method: unknown method {self.method!r}; valid: {', '.join(methods())}")
+        if self.method == "mpc" and self.model.filter != "ekf" and self.plan.rollout.implementation == "fused":
+            raise ValueError(f"model.filter={self.model.filter!r} with the planner needs plan.rollout.implementation="
+                             f"reference: the fused belief rollout is the EKF's")
         if self.backend not in BACKENDS:
             raise ValueError(f"LoopConfig.backend: unknown backend {self.backend!r}; valid: {', '.join(BACKENDS)}")
         for name in ("steps", "seed", "eval_every", "eval_episodes", "batch", "refresh_every",

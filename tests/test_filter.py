@@ -167,7 +167,8 @@ def test_property_mean_std_in_physical_units():
 
 @pytest.mark.parametrize(
     "field, value",
-    [("latent_dim", 0), ("std_floor", 0.0), ("property_high", 0.0), ("dtype", "float16"), ("cov_jitter", -1.0)],
+    [("latent_dim", 0), ("std_floor", 0.0), ("property_high", 0.0), ("dtype", "float16"), ("cov_jitter", -1.0),
+     ("filter", "pf")],
 )
 def test_bad_config_raises_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
@@ -207,6 +208,24 @@ def test_ukf_matches_ekf_step_on_learned_model_for_a_narrow_belief():
         ekf_upd, ukf_upd = F.update(params, ekf_pred, obs), ukf.update(params, ekf_pred, obs)
         _assert_close(ukf_upd.mean - ekf_pred.mean, ekf_upd.mean - ekf_pred.mean, 1e-3)
         _assert_close(ukf_upd.cov, ekf_upd.cov, 1e-3)
+
+
+@pytest.mark.fast
+def test_config_filter_ukf_hands_the_filter_over_to_the_unscented_one():
+    """With ModelConfig.filter="ukf" the filter's functions are the UKF's (equal to activetouch/ukf.py's
+    own), and for a wide belief on a nonlinear model they differ from the EKF's."""
+    from activetouch import ukf
+
+    ekf_params = _learned(seed=2)
+    ukf_params = _learned(seed=2, filter="ukf")
+    actions, obs = _random_inputs(ekf_params, 3)
+    b0 = F.initial_belief(ekf_params)
+    got = jax.jit(F.filter_sequence)(ukf_params, b0, actions, obs)
+    want = jax.jit(ukf.filter_sequence)(ekf_params, b0, actions, obs)
+    ekf = jax.jit(F.filter_sequence)(ekf_params, b0, actions, obs)
+    _assert_close(got.mean, want.mean, 1e-5)
+    _assert_close(got.cov, want.cov, 1e-5)
+    assert np.max(np.abs(np.asarray(got.mean) - np.asarray(ekf.mean))) > 1e-3
 
 
 @pytest.mark.fast

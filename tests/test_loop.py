@@ -184,9 +184,13 @@ def test_overrides_parse_types_and_name_the_bad_field():
                        ("steps=-1", "steps"), ("task=cube", "task"), ("model=3", "model"),
                        ("buffer_episodes=2", "buffer_episodes=2 must hold"),
                        ("eval_cem_iterations=-1", "eval_cem_iterations"), ("eval_cem_iterations=x", "eval_cem_iterations"),
-                       ("explore_method=mpc", "explore_method")]:
+                       ("explore_method=mpc", "explore_method"), ("model.filter=pf", "filter must be one of"),
+                       ("model.filter=ukf", "needs plan.rollout.implementation=reference")]:
         with pytest.raises(ValueError, match=field):
             apply_overrides(TINY, [bad])
+    ukf = apply_overrides(TINY, ["plan.rollout.implementation=reference", "model.filter=ukf"])
+    assert (ukf.model.filter, ukf.plan.rollout.implementation) == ("ukf", "reference")
+    assert apply_overrides(TINY, ["method=random", "model.filter=ukf"]).model.filter == "ukf"
     assert config_from_dict(LoopConfig, config_to_dict(c)) == c
     # a field that moved: refused by its old name, migrated in a checkpoint's config
     with pytest.raises(ValueError, match="now 'train.steps_per_epoch'"):
@@ -301,6 +305,7 @@ def test_the_demo_trains_both_methods_side_by_side_as_each_alone(tmp_path):
         both, alone = read(tmp_path / "both", method), read(tmp_path / "alone", method)
         assert len(both[0]) == 3 and both == alone
         assert both[1]["mae"] == result["final"][method]["mae"] and both[1]["episodes"] == 3
+        assert (both[1]["task"], both[1]["method"], both[1]["seed"]) == ("height", method, 0)
     assert result["final"]["mpc"]["truth"] == result["final"]["random"]["truth"]
 
 

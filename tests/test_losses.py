@@ -104,6 +104,17 @@ def test_gradients_of_both_losses_are_finite_and_informative():
             assert np.max(np.abs(np.asarray(obs_head))) > 0
 
 
+def test_the_loss_trains_through_the_unscented_filter_where_the_config_says_so():
+    """ModelConfig.filter="ukf": the loss is the UKF's (not the EKF's), with finite gradients that
+    reach the GRU."""
+    ekf_params, ukf_params = _params(), _params(filter="ukf")
+    batch, key = _batch(ekf_params), jax.random.key(8)
+    value, grads = jax.jit(jax.value_and_grad(losses.loss))(ukf_params, batch, key)
+    assert np.isfinite(float(value)) and float(value) != float(jax.jit(losses.loss)(ekf_params, batch, key))
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree.leaves(grads))
+    assert np.max(np.abs(np.asarray(grads.state["dynamics"]["hidden_gates"]["kernel"][...]))) > 0
+
+
 def test_loss_is_deterministic_for_a_key_and_varies_with_it():
     params = _params()
     batch = _batch(params)

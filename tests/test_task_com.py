@@ -60,6 +60,9 @@ def test_c_hand_push_peaks_at_the_tipping_force():
     _assert_peak_force_tracks_tipping(np.max(fx, axis=0), env.task.config.tip_force_n(env.prop), tilt[-1])
 
 
+# ~90 s, mostly MJX compilation, so in `make test-slow`: the C backend test above checks the
+# same physics in `make test`; this one the MJX backend's per-env overrides of the task
+@pytest.mark.slow
 def test_mjx_hand_push_peaks_at_the_tipping_force():
     env = registry.make("com", backend="mjx")
     m = env.world.model

@@ -41,6 +41,9 @@ def test_c_steady_push_force_over_weight_tracks_the_coefficient():
     _assert_force_tracks_friction(fx[PUSH_FROM:].mean(axis=0), env.prop, 1.0)
 
 
+# ~110 s, mostly MJX compilation, so in `make test-slow`: the C backend test above checks the
+# same physics in `make test`; this one the MJX backend's per-env overrides of the task
+@pytest.mark.slow
 def test_mjx_steady_push_force_over_weight_tracks_the_coefficient():
     env = registry.make("friction", backend="mjx")
 
