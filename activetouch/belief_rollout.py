@@ -383,7 +383,7 @@ def belief_log_sigmas_reference(params, belief, x0, actions, noise: RolloutNoise
     """The same quantity computed with `activetouch.filter.predict`/`update` (full (n+1)^2
     covariance every step, world simulated every step; the unscented filter's where
     ModelConfig.filter is "ukf"). The fused version is tested against it."""
-    from activetouch import filter as ekf
+    from activetouch import filter as belief_filter
 
     c = params.config
     n = c.latent_dim
@@ -392,7 +392,7 @@ def belief_log_sigmas_reference(params, belief, x0, actions, noise: RolloutNoise
         b, x_s, x_m = carry
         a, w, v = inputs
         x_s, x_m, obs = _world_step(params, c.property_eps, x_s, x_m, a, w, v)
-        b = ekf.update(params, ekf.predict(params, b, a), obs)
+        b = belief_filter.update(params, belief_filter.predict(params, b, a), obs)
         return (b, x_s, x_m), 0.5 * jnp.log(b.cov[n, n])
 
     _, log_sigma = jax.lax.scan(step, (belief, x0[:n], x0[n]), (actions, noise.process, noise.obs))

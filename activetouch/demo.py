@@ -184,6 +184,7 @@ def train_side_by_side(configs: dict, out_dir: str, final_episodes: int) -> tupl
                 proc.join()
         if in_main_thread:
             signal.signal(signal.SIGTERM, previous)
+
     def final(method):
         with open(os.path.join(out_dir, method, "final.json")) as f:
             return json.load(f)
