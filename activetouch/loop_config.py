@@ -75,7 +75,7 @@ class LoopConfig:
     # mpc: CEM rounds (PlanConfig.cem_iterations) of the planner in the evaluations, periodic and
     # final, while the training episodes keep plan.cem_iterations (beyond the paper, whose planner
     # is the same everywhere; None = the paper). CEM re-evaluating a trained model helped it, while
-    # toppling trained with CEM from scratch ended worse (README "Toppling").
+    # toppling trained with CEM from scratch ended worse (experiments/FINDINGS.md, "Toppling").
     eval_cem_iterations: int | None = None
     # jax.default_matmul_precision for everything the run compiles. "highest" = true float32
     # products: on a GPU "default" means TF32 (10-bit mantissa), with which the paper-size EKF's

@@ -23,7 +23,7 @@ CPU_STEPS = 48_000  # env steps per sweep run: 60 iterations of 16 episodes x 50
 # Truncated-BPTT window (TrainConfig.seq_len) per task; 10 env steps elsewhere, a fifth of a
 # 50-step episode. Toppling's episodes are 160 steps and the object tips long before the end:
 # with 10, the hand policy's estimator found h* there and drifted back towards the range's middle
-# by the last step (0.0190 m on the 100 final episodes, seed 0); with 40, 0.0018 m (README "Toppling").
+# by the last step (0.0190 m on the 100 final episodes, seed 0); with 40, 0.0018 m (experiments/FINDINGS.md, "Toppling").
 SEQ_LEN = {"toppling": 40}
 DEMO_STEPS = 19_200  # env steps per demo run (24 iterations), so that mpc and random fit in 10 minutes
 WALK_DEMO_STEPS = 16_000  # env steps per run of the demo before 2026-12-23 (walk_demo_config)
@@ -57,20 +57,22 @@ def cpu_config(task: str = "height", method: str = "mpc", seed: int = 0, steps: 
         explore_episodes=8,
         # zero_property_input and obs_std_floor (beyond the paper; ModelConfig explains both): on
         # the height task they took the hand policy's estimator from 0.0069 to 0.0025 m (seed 0,
-        # 100 final episodes; README "Learning on the CPU").
+        # 100 final episodes; experiments/FINDINGS.md, "With the paper's random-walk candidates").
         model=ModelConfig(latent_dim=16, hidden_dim=32, n_layers=2, zero_property_input=True, obs_std_floor=0.05),
         # 400 gradient steps per iteration (the paper gives no number): at 16k env steps they took
-        # the planner from 0.0367 to 0.0317 m on height seed 0 (README "Learning on the CPU").
+        # the planner from 0.0367 to 0.0317 m on height seed 0 (experiments/FINDINGS.md, "With the
+        # paper's random-walk candidates").
         train=TrainConfig(batch_size=32, seq_len=SEQ_LEN.get(task, 10), refresh_chunk=320, steps_per_epoch=400,
                           # alpha 0.01 (the paper gives no value): the observation term weighs less
                           # against the property NLL; every variant that beat the default used it
-                          # (README "Learning on the CPU", the variants table).
+                          # (experiments/FINDINGS.md, the variants table of its last section).
                           loss=LossConfig(alpha=0.01)),
         # H = 20 steps (1 s; the paper gives no horizon). Waypoint candidates (beyond the paper;
         # PlanConfig.candidates): every candidate reaches for a target uniform in the task's safety
         # box, so that the K candidates cover it within the horizon, and the random controller (the
         # baseline and the exploration episodes) moves between such targets. On height they took
-        # the planner from 0.0236 to 0.0094 m (seed 0, 100 final episodes; README "Waypoint candidates").
+        # the planner from 0.0236 to 0.0094 m (seed 0, 100 final episodes; experiments/FINDINGS.md,
+        # "Waypoint candidates, task by task").
         plan=PlanConfig(num_candidates=64, horizon=20, candidates="waypoint"),
     )
     return config
@@ -83,15 +85,15 @@ def demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:
     planning and evaluating with a moving average of the weights (`TrainConfig.ema_decay=0.999`,
     beyond the paper). The average is not the sweep's preset: on
     height it took the planner below random waypoints by 5.0-8.7 standard errors in all six
-    48k-step draws, on toppling it made the planner worse than random waypoints (README "A moving
-    average of the weights")."""
+    48k-step draws, on toppling it made the planner worse than random waypoints
+    (experiments/FINDINGS.md, "A moving average of the weights")."""
     config = cpu_config("height", method, seed, steps=DEMO_STEPS)
     return dataclasses.replace(config, eval_every=3_200, train=dataclasses.replace(config.train, ema_decay=0.999))
 
 
 def walk_demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:
-    """The demo's config before 2026-12-23 (the issue's diagnosis and README "With the paper's
-    random-walk candidates" used it): the height task's CPU config at WALK_DEMO_STEPS env steps,
+    """The demo's config before 2026-12-23 (the issue's diagnosis and experiments/FINDINGS.md,
+    "With the paper's random-walk candidates" used it): the height task's CPU config at WALK_DEMO_STEPS env steps,
     with 100 train steps per iteration, the default loss weight (alpha 0.1), no exploration and the
     paper's random-walk candidates."""
     config = cpu_config("height", method, seed, steps=WALK_DEMO_STEPS)

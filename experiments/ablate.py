@@ -7,7 +7,7 @@ model on 100 fresh episodes (the same properties for every method of a seed).
 
 --base demo starts from `make demo`'s config instead (`presets.demo_config`), --base walk-demo
 from the demo's config before 2026-12-23 (`presets.walk_demo_config`: 16,000 env steps, random-walk
-candidates; the CPU preset of the README's 16k variants table); both height only.
+candidates; the CPU preset of the 16k variants table in experiments/FINDINGS.md); both height only.
 
 Prints one JSON line: the overrides, the final mae, mae_se, contact_rate, final_sigma,
 coverage_2sigma (the fraction of final errors within 2 sigma), eval_nan_episodes (final episodes

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The estimator at the paper's size (latent 128, MLPs 5 x 128) trained offline on mass's random
 # waypoints (experiments/offline_estimator.py), on one GPU, in one call (< 10 min): the preset's
-# loss, then alpha 0.001 with windows of the whole episode (README "Why the estimator learns no mass").
+# loss, then alpha 0.001 with windows of the whole episode (experiments/FINDINGS.md, "Why the estimator learns no mass").
 set -u
 source experiments/gpu/setup.sh || exit 1
 out=${OUT:-/tmp}

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Toppling's estimator trained offline on 912 random-waypoint episodes (three times the sweep's
 # 48,000 env steps; experiments/offline_estimator.py), on one GPU, in one call (< 6 min): is the
-# swing of its held-out error from one epoch to the next (README "Toppling's estimator swings")
+# swing of its held-out error from one epoch to the next (experiments/FINDINGS.md, "Toppling's estimator swings")
 # the learning rate's, or the model size's? Three runs side by side on the one GPU: the CPU size
 # at the preset's learning rate (1e-3) and at 3e-4, and the paper's size (latent 128, MLPs
 # 5 x 128) at 3e-4, the rate at which that size generalised on mass (about 5 of its 10 epochs fit
