@@ -26,6 +26,7 @@ CPU_STEPS = 48_000  # env steps per sweep run: 60 iterations of 16 episodes x 50
 # by the last step (0.0190 m on the 100 final episodes, seed 0); with 40, 0.0018 m (experiments/FINDINGS.md, "Toppling").
 SEQ_LEN = {"toppling": 40}
 DEMO_STEPS = 19_200  # env steps per demo run (24 iterations), so that mpc and random fit in 10 minutes
+DEMO_OBS_STD_FLOOR = 0.2  # the demo's floor of the observation std (feature units; the sweep's is 0.05)
 WALK_DEMO_STEPS = 16_000  # env steps per run of the demo before 2026-12-23 (walk_demo_config)
 
 
@@ -83,12 +84,17 @@ def demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:
     3,200 (the evaluations do not change the training: with evaluations every 1,600 and every
     4,800 its MAE at 4,800, 9,600, 14,400 and 19,200 env steps agreed to the last bit), acting,
     planning and evaluating with a moving average of the weights (`TrainConfig.ema_decay=0.999`,
-    beyond the paper). The average is not the sweep's preset: on
-    height it took the planner below random waypoints by 5.0-8.7 standard errors in all six
-    48k-step draws, on toppling it made the planner worse than random waypoints
-    (experiments/FINDINGS.md, "A moving average of the weights")."""
+    beyond the paper), and with an observation-noise floor of DEMO_OBS_STD_FLOOR instead of the
+    sweep's 0.05 (`ModelConfig.obs_std_floor`). Neither is the sweep's preset: on height the average
+    took the planner below random waypoints by 5.0-8.7 standard errors in all six 48k-step draws,
+    on toppling it made the planner worse than random waypoints; the floor took the demo's planner
+    from -0.8 to +3.0 standard errors below random waypoints, pooled over seeds 0-2, and made
+    toppling's planner worse (experiments/FINDINGS.md, "A moving average of the weights" and "A
+    higher observation-noise floor")."""
     config = cpu_config("height", method, seed, steps=DEMO_STEPS)
-    return dataclasses.replace(config, eval_every=3_200, train=dataclasses.replace(config.train, ema_decay=0.999))
+    return dataclasses.replace(config, eval_every=3_200,
+                               model=dataclasses.replace(config.model, obs_std_floor=DEMO_OBS_STD_FLOOR),
+                               train=dataclasses.replace(config.train, ema_decay=0.999))
 
 
 def walk_demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:

@@ -44,22 +44,28 @@ def test_summary_gives_the_gap_to_random_in_standard_errors_and_the_ratio_to_han
 
 
 # README "The demo": these overrides of demo_config give the demo's config before 2026-12-23
-WALK_DEMO_OVERRIDES = ["steps=16000", "eval_every=1600", "train.ema_decay=0", "plan.candidates=walk", "explore_steps=0",
-                       "explore_episodes=0", "train.steps_per_epoch=100", "train.loss.alpha=0.1"]
+WALK_DEMO_OVERRIDES = ["steps=16000", "eval_every=1600", "train.ema_decay=0", "model.obs_std_floor=0.05",
+                       "plan.candidates=walk", "explore_steps=0", "explore_episodes=0", "train.steps_per_epoch=100",
+                       "train.loss.alpha=0.1"]
 
 
 @pytest.mark.fast
 @pytest.mark.parametrize("method", ["mpc", "random"])
-def test_the_demo_is_the_sweeps_height_config_with_the_average_and_the_readmes_overrides_give_the_one_before(method):
+def test_the_demo_is_the_sweeps_height_config_with_the_average_and_floor_and_the_readmes_overrides_give_the_one_before(
+        method):
     import dataclasses
 
     from activetouch.loop_config import apply_overrides
-    from activetouch.presets import DEMO_STEPS, cpu_config, demo_config, walk_demo_config
+    from activetouch.presets import DEMO_OBS_STD_FLOOR, DEMO_STEPS, cpu_config, demo_config, walk_demo_config
 
     demo, sweep_height = demo_config(method, 3), cpu_config("height", method, 3)
     assert demo.steps == DEMO_STEPS <= sweep_height.steps and demo.train.ema_decay == 0.999
+    assert demo.model.obs_std_floor == DEMO_OBS_STD_FLOOR != sweep_height.model.obs_std_floor
     assert dataclasses.replace(demo, steps=sweep_height.steps, eval_every=sweep_height.eval_every,
+                               model=dataclasses.replace(demo.model, obs_std_floor=sweep_height.model.obs_std_floor),
                                train=dataclasses.replace(demo.train, ema_decay=0.0)) == sweep_height
+    # the demo of 2026-12-23 (the average, the sweep's floor)
+    assert apply_overrides(demo, ["model.obs_std_floor=0.05"]).model == sweep_height.model
     assert apply_overrides(demo, WALK_DEMO_OVERRIDES) == walk_demo_config(method, 3)
     assert walk_demo_config(method, 3).plan.candidates == "walk"
 
