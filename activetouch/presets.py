@@ -99,9 +99,9 @@ def demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:
 
 def walk_demo_config(method: str = "mpc", seed: int = 0) -> LoopConfig:
     """The demo's config before 2026-12-23 (the issue's diagnosis and experiments/FINDINGS.md,
-    "With the paper's random-walk candidates" used it): the height task's CPU config at WALK_DEMO_STEPS env steps,
-    with 100 train steps per iteration, the default loss weight (alpha 0.1), no exploration and the
-    paper's random-walk candidates."""
+    "With the paper's random-walk candidates" used it): the height task's CPU config at
+    WALK_DEMO_STEPS env steps, with 100 train steps per iteration, the default loss weight (alpha
+    0.1), no exploration and the paper's random-walk candidates."""
     config = cpu_config("height", method, seed, steps=WALK_DEMO_STEPS)
     return dataclasses.replace(config, explore_steps=0, explore_episodes=0,
                                train=dataclasses.replace(config.train, steps_per_epoch=100, loss=LossConfig()),
