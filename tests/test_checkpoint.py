@@ -118,6 +118,7 @@ print("DEVICES", sorted(d.id for d in devices), sorted(d.id for d in trained))
 """
 
 
+@pytest.mark.slow  # ~68 s on 2 cores: a second process with 2 host devices
 def test_resume_places_the_run_on_the_default_device_not_the_first_cpu(tmp_path):
     """A resumed run must train where the process computes (e.g. the GPU), not on the CPU the
     evaluation restores to: with 2 host devices and the default device set to the second, every

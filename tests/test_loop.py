@@ -334,15 +334,23 @@ def test_random_controller_accepts_a_cem_plan_config():
     assert action.shape == (3,) and bool(jnp.all(jnp.abs(action) <= config.plan.action_limit_m + 1e-6))
 
 
+def test_eval_cem_iterations_set_the_planners_evaluation_config_only():
+    """LoopConfig.eval_cem_iterations: the evaluations' config plans with that many CEM rounds,
+    the training config keeps plan.cem_iterations, the baselines' configs are untouched."""
+    config = apply_overrides(TINY, ["eval_cem_iterations=2"])
+    assert config.eval_cem_iterations == 2 and config.evaluation_config().plan.cem_iterations == 2
+    assert config.plan.cem_iterations == 0
+    assert dataclasses.replace(config, method="random").evaluation_config().plan.cem_iterations == 0
+    assert TINY.evaluation_config() is TINY
+
+
+@pytest.mark.slow  # ~95 s on 2 cores, compiling four planners; the test above checks the configs
 def test_eval_cem_iterations_change_the_evaluations_planner_only(tmp_path):
     """LoopConfig.eval_cem_iterations: the evaluations (periodic and final) plan with that many
-    CEM rounds, the training episodes with plan.cem_iterations; the baselines are untouched."""
+    CEM rounds, the training episodes with plan.cem_iterations."""
     from activetouch.demo import final_evaluation
 
     config = apply_overrides(TINY, ["eval_cem_iterations=2"])
-    assert config.eval_cem_iterations == 2 and config.evaluation_config().plan.cem_iterations == 2
-    assert dataclasses.replace(config, method="random").evaluation_config().plan.cem_iterations == 0
-    assert TINY.evaluation_config() is TINY
     run = Run.create(config, str(tmp_path / "cem"))
     assert run.collector.config.plan.cem_iterations == 0 and run.eval_collector.config.plan.cem_iterations == 2
     cem, ep_cem, _ = final_evaluation(run, 3, return_episodes=True)

@@ -133,6 +133,7 @@ LEARN_SEEDS = (1, 2)
 LEARN_CHUNKS = 10  # x TOY_TD3.eval_every = 40k env steps per seed
 
 
+@pytest.mark.slow  # ~100 s on 2 cores; make test keeps test_run_td3_writes_metrics_rows and the NaN tests
 def test_td3_learns_the_toy_task_vmapped_over_seeds():
     """Both seeds, trained in ONE compiled run vmapped over seeds, end far below random guessing.
 
