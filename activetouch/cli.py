@@ -52,6 +52,10 @@ def _print_records(records, as_json: bool) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     args = build_parser().parse_args(argv)
+    if args.command in ("demo", "train", "eval"):  # not bench: its records include compile times
+        from activetouch import compile_cache
+
+        compile_cache.enable()
     if args.command == "demo":
         from activetouch.demo import main as demo_main
 

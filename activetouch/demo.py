@@ -125,9 +125,10 @@ def _train_and_evaluate(method: str, config, out_dir: str, final_episodes: int) 
     """Trains `method`'s run from scratch into out_dir/method (its metrics.jsonl), printing each
     evaluation row, then evaluates it on `final_episodes` fresh episodes into
     out_dir/method/final.json (with the task, method, seed, env steps and machine, as the sweep's)."""
-    from activetouch import machine
+    from activetouch import compile_cache, machine
     from activetouch.loop import Run
 
+    compile_cache.enable()  # this run loads what the other method's process, or an earlier demo, compiled
     print(f"[{method}] training {config.steps} env steps ({config.iterations} iterations of {config.batch} "
           f"episodes x {config.horizon} steps), evaluating every {config.eval_every} env steps", flush=True)
     run = Run.create(config, os.path.join(out_dir, method))

@@ -30,6 +30,17 @@ def cpu() -> dict:
             "isa": isa, "cores": os.cpu_count()}
 
 
+def cpu_key() -> str:
+    """A folder name for what this CPU can execute: its cpu_id and a hash of its model name and
+    every instruction-set flag (e.g. "25-1-1-3f2a9c0b1d4e"; "unknown-..." without /proc/cpuinfo)."""
+    import hashlib
+
+    info = _cpuinfo()
+    flags = " ".join(sorted(info.get("flags", "").split()))
+    digest = hashlib.sha256(f"{cpu()['cpu']}|{flags}|{platform.machine()}".encode()).hexdigest()[:12]
+    return f"{cpu()['cpu_id'].replace('/', '-') or 'unknown'}-{digest}"
+
+
 def describe() -> dict:
     """cpu() with the XLA flags and the versions of Python, jax, jaxlib, mujoco, flax, optax and numpy."""
     import flax

@@ -225,6 +225,9 @@ def main(argv=None) -> int:
             for seed in args.seeds:
                 cpu_config(task, method, seed, steps=args.steps)
     combos = [(t, m, s) for t in args.tasks for s in args.seeds for m in args.methods]
+    from activetouch import compile_cache
+
+    compile_cache.enable()  # the seeds of one task and method compile the same programs (--jobs: inherited)
     failed = run_combinations(combos, args.out, args.runs, args.final_episodes, args.steps, args.jobs)
     for path in write_summary(args.out):
         print(f"wrote {path}")

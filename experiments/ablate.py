@@ -26,7 +26,7 @@ import json
 import os
 import time
 
-from activetouch import machine
+from activetouch import compile_cache, machine
 from activetouch.demo import final_evaluation
 from activetouch.loop import Run
 from activetouch.loop_config import apply_overrides
@@ -53,6 +53,7 @@ def main() -> None:
     base = bases[args.base]()
     config = apply_overrides(base, args.config)
     name = "_".join([args.task, args.method, f"seed{args.seed}", args.base] + [o.replace("=", "-") for o in args.config])
+    compile_cache.enable()
     run = Run.open(config, os.path.join(args.runs, name[:200]))  # resumes an interrupted run
     run.train(progress=False)
     t_final = time.perf_counter()

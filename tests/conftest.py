@@ -1,16 +1,16 @@
 """Shared test set-up: strict numerics so silent broadcasting and NaNs fail loudly, and JAX's
-persistent compilation cache in the repository's .cache/jax (every compilation, however short),
-so that a test compiling what an earlier test (or an earlier `make test`) compiled loads it
-instead; the subprocesses that tests start inherit it through the environment. Set
-JAX_COMPILATION_CACHE_DIR to use another folder."""
+persistent compilation cache (activetouch.compile_cache: the repository's .cache/jax, a folder per
+CPU, every compilation however short), so that a test compiling what an earlier test (or an
+earlier `make test`) compiled loads it instead; the subprocesses that tests start inherit it
+through the environment. Set JAX_COMPILATION_CACHE_DIR to use another folder."""
 
 import os
 
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
-                      os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".cache", "jax"))
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
+from activetouch import compile_cache  # noqa: E402
+
+compile_cache.enable()
 
 import jax  # noqa: E402
 

@@ -1,0 +1,41 @@
+"""JAX's persistent compilation cache, one folder per CPU: a program compiled once is loaded from
+disk afterwards, by this process, by the processes it starts and by later runs.
+
+The executable loaded from the cache is the one a fresh compilation returns, so results do not
+change, to the last bit. JAX keys its entries on the program, the compile options, the XLA flags
+and the versions, but not on the CPU's instruction set: an entry written on one CPU may use
+instructions another lacks. So the cache lives in a folder per CPU (`machine.cpu_key`), and a
+clone shared between machines (a network home) keeps one cache for each.
+"""
+
+from __future__ import annotations
+
+import os
+
+DEFAULT_ROOT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".cache", "jax")
+DISABLE_VARIABLE = "ACTIVETOUCH_COMPILE_CACHE"  # set to 0 to compile everything afresh
+
+# JAX's settings (read from these environment variables when jax is imported): the folder, and
+# every compilation cached however short and small (JAX's defaults skip those under 1 s).
+_SETTINGS = {"jax_compilation_cache_dir": str, "jax_persistent_cache_min_compile_time_secs": float,
+             "jax_persistent_cache_min_entry_size_bytes": int}
+
+
+def enable(root: str = DEFAULT_ROOT) -> str | None:
+    """Turns the cache on, in root/<cpu_key()> (default: the repository's .cache/jax), for this
+    process and, through the environment, for the processes it starts; returns the folder. Where
+    JAX_COMPILATION_CACHE_DIR (or another of the three settings) is set already, that value is
+    kept; with ACTIVETOUCH_COMPILE_CACHE=0 nothing changes and it returns None. Call it before the
+    first compilation."""
+    if os.environ.get(DISABLE_VARIABLE, "1") == "0":
+        return None
+    import jax
+
+    from activetouch.machine import cpu_key
+
+    defaults = {"jax_compilation_cache_dir": os.path.join(root, cpu_key()),
+                "jax_persistent_cache_min_compile_time_secs": 0, "jax_persistent_cache_min_entry_size_bytes": 0}
+    for name, kind in _SETTINGS.items():
+        value = os.environ.setdefault(name.upper(), str(defaults[name]))
+        jax.config.update(name, kind(value))
+    return os.environ["JAX_COMPILATION_CACHE_DIR"]
