@@ -22,11 +22,18 @@ data let it learn the hand's?
 
 With `--config twins=true` the training set is twin pairs (LoopConfig.twins: half the motions,
 each replayed with a fresh property); the held-out episodes are never twins.
+
+With `--tip-feature` (a diagnostic, not in the loop) the estimator also sees the fingertip's
+position, `(tip - start tip) / TIP_FEATURE_SCALE_M` appended to the features (obs_dim 16): the
+forward kinematics of the joint angles it already sees (exact where the joint readings are
+noiseless, the tasks' default; refused otherwise), so that it need not learn them to read a
+height or where a push was.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import jax
@@ -40,6 +47,16 @@ from activetouch.loop_config import apply_overrides
 from activetouch.models import init_params
 from activetouch.presets import CPU_TASKS, cpu_config
 from activetouch.train import fit, init_train_state
+
+
+TIP_FEATURE_SCALE_M = 0.02  # m per feature unit of the fingertip position (--tip-feature): linear, a 1 mm step is 0.05
+
+
+def with_tip_features(episodes: Episodes, start_tip_m) -> Episodes:
+    """`episodes` whose features f32[B, T, D] gain the fingertip position after each step,
+    (tip[:, 1:] - start_tip_m) / TIP_FEATURE_SCALE_M (f32[B, T, 3]), as the last three columns."""
+    tip = ((episodes.tip[:, 1:] - np.asarray(start_tip_m, np.float32)) / TIP_FEATURE_SCALE_M).astype(np.float32)
+    return dataclasses.replace(episodes, obs=np.concatenate([episodes.obs, tip], axis=-1))
 
 
 def final_estimates(params, beliefs) -> tuple[np.ndarray, np.ndarray]:
@@ -81,6 +98,8 @@ def main(argv=None) -> None:
     p.add_argument("--hand-episodes", type=int, default=0, help="of the training episodes, the hand policy's")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--tip-feature", action="store_true",
+                   help="the estimator also sees the fingertip position (a diagnostic; module doc)")
     p.add_argument("--config", action="append", default=[], metavar="KEY=VALUE",
                    help="override a field of the config, e.g. train.seq_len=49 (repeatable)")
     args = p.parse_args(argv)
@@ -89,7 +108,11 @@ def main(argv=None) -> None:
     if not 0 <= args.hand_episodes < args.train:
         raise SystemExit(f"--hand-episodes must lie in [0, --train), got {args.hand_episodes}")
     config = apply_overrides(cpu_config(args.task, args.motion, args.seed), args.config).resolved()
-    low, high = config.task_config().property_range
+    task_config = config.task_config()
+    if args.tip_feature and task_config.joint_noise_std_rad > 0:
+        raise SystemExit(f"--tip-feature: the tip position is the noiseless joints' kinematics, but the {args.task} task's "
+                         f"joint readings are noisy (env.joint_noise_std_rad={task_config.joint_noise_std_rad})")
+    low, high = task_config.property_range
     train = collect_episodes(args.task, args.motion, {}, args.train - args.hand_episodes, args.seed, args.config)
     untwinned = args.config + ["twins=false"]  # held-out episodes are never twins (LoopConfig.twins)
     test = collect_episodes(args.task, args.motion, {}, args.test, args.seed + 1000, untwinned)
@@ -101,6 +124,10 @@ def main(argv=None) -> None:
     for name, ep in sets.items():
         if not ep.finite.all():
             raise SystemExit(f"{(~ep.finite).sum()} {name} episodes hold NaN/inf; not training on them")
+    if args.tip_feature:
+        sets = {name: with_tip_features(ep, task_config.start_tip_pos_m) for name, ep in sets.items()}
+        train, test = sets["training"], sets["held-out"]
+        config = dataclasses.replace(config, model=config.model.replace(obs_dim=train.obs.shape[-1]))
     params = init_params(jax.random.key(args.seed), config.model)
     dataset = make_dataset(params, train.obs, train.actions, train.prop)
     state = init_train_state(params, config.train)

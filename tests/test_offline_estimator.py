@@ -46,3 +46,21 @@ def test_final_sigma_is_a_fraction_of_the_range_on_a_task_whose_range_is_not_one
     params = type("Params", (), {"config": config})()
     mean, sigma = offline_estimator.final_estimates(params, beliefs)
     assert np.allclose(mean, 0.086) and np.allclose(sigma, 0.3)  # the prior's normalised std, not 0.3 x 0.102 m
+
+
+@pytest.mark.fast
+def test_tip_features_are_the_tip_after_each_step_relative_to_the_start():
+    from activetouch.collect import Episodes
+
+    B, T = 2, 4
+    tip = np.zeros((B, T + 1, 3), np.float32)
+    tip[:, :, 2] = 0.2 + 0.01 * np.arange(T + 1)  # rises 1 cm per step from the start, 0.2 m
+    z = lambda *shape: np.zeros(shape, np.float32)  # noqa: E731
+    episodes = Episodes(obs=np.ones((B, T, 13), np.float32), actions=z(B, T, 3), mean=z(B, T + 1, 2),
+                        cov=z(B, T + 1, 2, 2), prop=z(B), tip=tip, qpos=z(B, T + 1, 9))
+    out = offline_estimator.with_tip_features(episodes, (0.0, 0.0, 0.2))
+    assert out.obs.shape == (B, T, 16) and out.obs.dtype == np.float32
+    np.testing.assert_array_equal(out.obs[..., :13], episodes.obs)  # the features it had, unchanged
+    scale = offline_estimator.TIP_FEATURE_SCALE_M
+    np.testing.assert_allclose(out.obs[0, :, 15], 0.01 * np.arange(1, T + 1) / scale, rtol=1e-5)  # obs[t] follows step t
+    assert out.finite.all() and episodes.obs.shape == (B, T, 13)
