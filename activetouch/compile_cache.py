@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 
-DEFAULT_ROOT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".cache", "jax")
+DEFAULT_ROOT = os.path.join(".cache", "jax")  # under the working directory, as runs/ is (`make clean` removes it)
 DISABLE_VARIABLE = "ACTIVETOUCH_COMPILE_CACHE"  # set to 0 to compile everything afresh
 
 # JAX's settings (read from these environment variables when jax is imported): the folder, and
@@ -22,8 +22,9 @@ _SETTINGS = {"jax_compilation_cache_dir": str, "jax_persistent_cache_min_compile
 
 
 def enable(root: str = DEFAULT_ROOT) -> str | None:
-    """Turns the cache on, in root/<cpu_key()> (default: the repository's .cache/jax), for this
-    process and, through the environment, for the processes it starts; returns the folder. Where
+    """Turns the cache on, in root/<cpu_key()> (default: .cache/jax in the working directory, the
+    repository's for the Makefile's targets), for this process and, through the environment, for
+    the processes it starts; returns the folder (an absolute path). Where
     JAX_COMPILATION_CACHE_DIR (or another of the three settings) is set already, that value is
     kept; with ACTIVETOUCH_COMPILE_CACHE=0 nothing changes and it returns None. Call it before the
     first compilation."""
@@ -33,7 +34,7 @@ def enable(root: str = DEFAULT_ROOT) -> str | None:
 
     from activetouch.machine import cpu_key
 
-    defaults = {"jax_compilation_cache_dir": os.path.join(root, cpu_key()),
+    defaults = {"jax_compilation_cache_dir": os.path.abspath(os.path.join(root, cpu_key())),
                 "jax_persistent_cache_min_compile_time_secs": 0, "jax_persistent_cache_min_entry_size_bytes": 0}
     for name, kind in _SETTINGS.items():
         value = os.environ.setdefault(name.upper(), str(defaults[name]))

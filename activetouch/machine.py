@@ -35,10 +35,10 @@ def cpu_key() -> str:
     every instruction-set flag (e.g. "25-1-1-3f2a9c0b1d4e"; "unknown-..." without /proc/cpuinfo)."""
     import hashlib
 
-    info = _cpuinfo()
-    flags = " ".join(sorted(info.get("flags", "").split()))
-    digest = hashlib.sha256(f"{cpu()['cpu']}|{flags}|{platform.machine()}".encode()).hexdigest()[:12]
-    return f"{cpu()['cpu_id'].replace('/', '-') or 'unknown'}-{digest}"
+    this = cpu()
+    flags = " ".join(sorted(_cpuinfo().get("flags", "").split()))
+    digest = hashlib.sha256(f"{this['cpu']}|{flags}|{platform.machine()}".encode()).hexdigest()[:12]
+    return f"{this['cpu_id'].replace('/', '-') or 'unknown'}-{digest}"
 
 
 def describe() -> dict:

@@ -10,7 +10,7 @@ os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
 from activetouch import compile_cache  # noqa: E402
 
-compile_cache.enable()
+compile_cache.enable(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".cache", "jax"))
 
 import jax  # noqa: E402
 

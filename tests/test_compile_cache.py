@@ -21,11 +21,11 @@ print(json.dumps({"folder": folder, "config": jax.config.jax_compilation_cache_d
 """
 
 
-def _enable_in_a_fresh_process(root, **env):
+def _enable_in_a_fresh_process(root, cwd=None, **env):
     clean = {k: v for k, v in os.environ.items()
              if not k.startswith("JAX_") and k != "ACTIVETOUCH_COMPILE_CACHE"}
     out = subprocess.run([sys.executable, "-c", _SHOW, str(root)], env=clean | env, capture_output=True,
-                         text=True, timeout=120, check=True)
+                         text=True, timeout=120, check=True, cwd=cwd)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -34,6 +34,8 @@ def test_the_cache_folder_is_the_cpus_and_reaches_child_processes(tmp_path):
     got = _enable_in_a_fresh_process(tmp_path)
     expected = os.path.join(str(tmp_path), cpu_key())
     assert got == {"folder": expected, "config": expected, "min_s": 0.0, "env": expected}
+    relative = _enable_in_a_fresh_process(os.path.join(".cache", "jax"), cwd=tmp_path)  # the default root
+    assert relative["folder"] == os.path.join(str(tmp_path), ".cache", "jax", cpu_key()) == relative["env"]
 
 
 @pytest.mark.fast
