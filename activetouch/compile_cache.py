@@ -15,11 +15,6 @@ import os
 DEFAULT_ROOT = os.path.join(".cache", "jax")  # under the working directory, as runs/ is (`make clean` removes it)
 DISABLE_VARIABLE = "ACTIVETOUCH_COMPILE_CACHE"  # set to 0 to compile everything afresh
 
-# JAX's settings (read from these environment variables when jax is imported): the folder, and
-# every compilation cached however short and small (JAX's defaults skip those under 1 s).
-_SETTINGS = {"jax_compilation_cache_dir": str, "jax_persistent_cache_min_compile_time_secs": float,
-             "jax_persistent_cache_min_entry_size_bytes": int}
-
 
 def enable(root: str = DEFAULT_ROOT) -> str | None:
     """Turns the cache on, in root/<cpu_key()> (default: .cache/jax in the working directory, the
@@ -34,9 +29,11 @@ def enable(root: str = DEFAULT_ROOT) -> str | None:
 
     from activetouch.machine import cpu_key
 
+    # JAX's settings (read from their upper-case environment variables when jax is imported): the
+    # folder, and every compilation cached however short and small (JAX's defaults skip those under 1 s).
     defaults = {"jax_compilation_cache_dir": os.path.abspath(os.path.join(root, cpu_key())),
-                "jax_persistent_cache_min_compile_time_secs": 0, "jax_persistent_cache_min_entry_size_bytes": 0}
-    for name, kind in _SETTINGS.items():
-        value = os.environ.setdefault(name.upper(), str(defaults[name]))
-        jax.config.update(name, kind(value))
+                "jax_persistent_cache_min_compile_time_secs": 0.0, "jax_persistent_cache_min_entry_size_bytes": 0}
+    for name, default in defaults.items():
+        value = os.environ.setdefault(name.upper(), str(default))
+        jax.config.update(name, type(default)(value))
     return os.environ["JAX_COMPILATION_CACHE_DIR"]
