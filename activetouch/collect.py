@@ -6,10 +6,8 @@ the belief estimated while acting, and the observation features the filter sees.
 
 Backends: "mjx", the whole epoch as ONE compiled lax.scan of (controller, env step, filter);
 "c", a host loop of jitted controller and filter between C-MuJoCo physics steps. Observations
-enter the filter through a fixed feature map, `asinh((obs - rest) / scale)` (rest: the robot's
-reset observation; scale: 0.1 rad, 5 N, 0.5 N m), so that contact forces of hundreds of newtons
-stay O(1) for the learned observation model. With LoopConfig.twins the controller acts in the
-first half of the batch and the second half repeats its commands in twin episodes (the same
+enter the filter through the fixed feature map of `activetouch.features` (rest: the robot's
+reset observation). With LoopConfig.twins the controller acts in the first half of the batch and the second half repeats its commands in twin episodes (the same
 placement, a fresh property).
 """
 
@@ -25,19 +23,9 @@ import numpy as np
 
 from activetouch import filter as F
 from activetouch.controllers import ObsInput, make_controller
+from activetouch.features import obs_features
 from activetouch.loop_config import LoopConfig
 from envs_mjx.world import executed_action, twin_keys
-
-# Feature-map scales per observation block: 7 joint angles (rad), 3 forces (N), 3 torques (N m).
-OBS_SCALE = (0.1,) * 7 + (5.0,) * 3 + (0.5,) * 3
-
-
-
-def obs_features(obs, rest):
-    """f32[..., 13] -> f32[..., 13]: asinh((obs - rest) / OBS_SCALE) (see module doc)."""
-    obs = jnp.asarray(obs, jnp.float32)
-    scale = jnp.broadcast_to(jnp.asarray(OBS_SCALE, jnp.float32), obs.shape)
-    return jnp.arcsinh((obs - jnp.broadcast_to(rest, obs.shape)) / scale)
 
 
 def _batch_prior(params, batch: int) -> F.Belief:

@@ -126,7 +126,7 @@ class ModelConfig:
 class LossConfig:
     """The paper's loss: loss = alpha * (-L_o) + L_m, minimised (per sequence, mean over batch),
     plus, beyond the paper, open_loop_weight * (-L_ol) + latent_overshoot_weight * L_lat
-    (activetouch.losses).
+    + free_space_weight * L_free (activetouch.losses).
 
     alpha multiplies the (negated) observation log-likelihood L_o; the property NLL L_m has
     weight 1. `n_samples` is N, the reparameterised samples per step of the predicted belief.
@@ -137,6 +137,11 @@ class LossConfig:
     latent_overshoot_weight: weight of L_lat, the squared distance of the open-loop latent path
     over the same `open_loop_steps` from the filtered latent means (latent overshooting). 0 = the
     paper's loss.
+    free_space_weight: weight of L_free, the property information (nats) the filter's updates
+    draw from observations whose wrist force is within `free_space_force_n` newtons of its reading
+    at reset: a finger that touches nothing learns nothing of an object's property, so a sigma
+    that falls there is the model's own invention, which the planner's cost rewards. 0 = the
+    paper's loss.
     """
 
     # The paper gives no value. On the pushed-block system (seq_len 10, 4000 steps, one seed, not
@@ -146,14 +151,22 @@ class LossConfig:
     open_loop_weight: float = 0.0
     open_loop_steps: int | None = None
     latent_overshoot_weight: float = 0.0
+    free_space_weight: float = 0.0
+    # Above the free motion's inertial and gravity-compensation residue: on random waypoints (32
+    # episodes per task, untrained estimator) the median |F - F_rest| is 0.16-0.18 N; pushes and
+    # rests read 1-100 N. Set it above the sensor noise where a task has noise (force_noise_std_n).
+    free_space_force_n: float = 0.5
 
     def __post_init__(self):
         if not self.alpha >= 0:
             raise ValueError(f"LossConfig.alpha must be >= 0, got {self.alpha!r}")
         if not self.open_loop_weight >= 0:
             raise ValueError(f"LossConfig.open_loop_weight must be >= 0, got {self.open_loop_weight!r}")
-        if not self.latent_overshoot_weight >= 0:
-            raise ValueError(f"LossConfig.latent_overshoot_weight must be >= 0, got {self.latent_overshoot_weight!r}")
+        for name in ("latent_overshoot_weight", "free_space_weight"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"LossConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        if not self.free_space_force_n > 0:
+            raise ValueError(f"LossConfig.free_space_force_n must be > 0 (N), got {self.free_space_force_n!r}")
         if self.open_loop_steps is not None and not (
                 isinstance(self.open_loop_steps, int) and not isinstance(self.open_loop_steps, bool)
                 and self.open_loop_steps >= 1):

@@ -32,6 +32,18 @@ pulled towards it): latent overshooting (Hafner et al., PlaNet, 2019). L_ol asks
 observations to be likely, which a model may also meet by predicting no contact with a wide
 Gamma; L_lat asks the open-loop latent to reach the states the filter visits, from which the
 observation model already predicts contact one step ahead (experiments/diagnose_planner.py onestep).
+
+Also beyond the paper (LossConfig.free_space_weight w, default 0): loss += w * L_free,
+
+    L_free = sum_t [ |F_t - F_rest| < free_space_force_n ] * 1/2 log(P-bar_t^mm / P_t^mm)
+
+the property information (nats) that the updates draw from observations in which the wrist
+feels nothing (F_t the force the observation o_t reads, F_rest its reading at reset). No object's
+property reaches a finger that touches nothing, so whatever the property's variance loses there
+is the model's own invention; and the planner, which ranks candidates by their simulated sigma,
+rewards exactly that invention when it is not penalised (experiments/FINDINGS.md, "Does the
+estimator's sigma follow the information?"). The threshold is a property of the sensor, the same
+for every task: it says that touch needs contact, not where or how to touch.
 """
 
 from __future__ import annotations
@@ -43,6 +55,7 @@ import jax.numpy as jnp
 from activetouch import models
 from activetouch.config import LossConfig
 from activetouch.data import Batch
+from activetouch.features import force_change_n
 from activetouch.filter import (
     Belief,
     filter_sequence_with_predictions,
@@ -124,6 +137,15 @@ def open_loop_log_likelihood(params: models.Params, belief0: Belief, actions, ob
     return jnp.sum(per_step)
 
 
+def free_space_information(params, predicted: Belief, filtered: Belief, obs, force_n: float) -> jax.Array:
+    """L_free of one sequence (module doc): predicted, filtered Beliefs with leading T, obs f32[T, D]
+    features (obs[t] the observation of the update from predicted[t] to filtered[t]) -> f32[] nats."""
+    n = params.config.latent_dim
+    free = force_change_n(obs) < force_n
+    gained = 0.5 * (jnp.log(predicted.cov[:, n, n]) - jnp.log(filtered.cov[:, n, n]))
+    return jnp.sum(jnp.where(free, gained, 0.0))
+
+
 def property_log_likelihood(params, filtered: Belief, property_physical) -> jax.Array:
     """sum_t log b_t^m(m_true) (normalised units). filtered: Belief with leading T -> f32[]."""
     m_true = normalise_property(params, property_physical)
@@ -132,7 +154,7 @@ def property_log_likelihood(params, filtered: Belief, property_physical) -> jax.
 
 def sequence_loss(params, belief0: Belief, actions, obs, property_physical, key, config: LossConfig):
     """(loss f32[], metrics) of one sequence: alpha * (-L_o) + L_m [+ open_loop_weight * (-L_ol)]
-    [+ latent_overshoot_weight * L_lat]."""
+    [+ latent_overshoot_weight * L_lat] [+ free_space_weight * L_free]."""
     predicted, filtered = filter_sequence_with_predictions(params, belief0, actions, obs)
     l_o = observation_log_likelihood(params, predicted, obs, key, config.n_samples)
     l_m = -property_log_likelihood(params, filtered, property_physical)
@@ -155,6 +177,10 @@ def sequence_loss(params, belief0: Belief, actions, obs, property_physical, key,
                                       config.open_loop_steps)
         metrics["L_lat"] = l_lat
         total = total + config.latent_overshoot_weight * l_lat
+    if config.free_space_weight > 0:
+        l_free = free_space_information(params, predicted, filtered, obs, config.free_space_force_n)
+        metrics["L_free"] = l_free
+        total = total + config.free_space_weight * l_free
     return total, metrics
 
 

@@ -52,7 +52,7 @@ import envs_mjx
 from activetouch import filter as F
 from activetouch.belief_rollout import RolloutNoise, _world_step, belief_log_sigmas
 from activetouch.presets import walk_demo_config
-from activetouch.collect import obs_features
+from activetouch.features import obs_features
 from activetouch.loop import Run
 from activetouch.mpc import sample_candidates
 from envs_mjx.tasks.height import HeightConfig

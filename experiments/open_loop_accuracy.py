@@ -43,7 +43,7 @@ from activetouch.train import fit, init_train_state
 
 TERMS = {"observations": "train.loss.open_loop_weight",  # L_ol (activetouch.losses)
          "latent": "train.loss.latent_overshoot_weight"}  # L_lat
-JOINTS = slice(0, 7)  # feature indices of the 7 joint angles (collect.OBS_SCALE)
+JOINTS = slice(0, 7)  # feature indices of the 7 joint angles (features.OBS_SCALE)
 
 
 def motion_row(params, episodes: Episodes) -> dict:

@@ -25,7 +25,7 @@ import argparse
 import numpy as np
 from random_reach import collect_episodes  # experiments/random_reach.py (this folder)
 
-from activetouch.collect import OBS_SCALE
+from activetouch.features import OBS_SCALE
 from activetouch.loop_config import apply_overrides
 from activetouch.presets import CPU_TASKS, cpu_config
 from envs_mjx.registry import make_task
@@ -46,7 +46,7 @@ MOTIONS = {
 
 def wrist_readings(episodes) -> np.ndarray:
     """f64[B, T, 6]: the wrist force-torque readings minus the rest reading (N, N m), the
-    collector's feature map (`activetouch.collect.obs_features`) undone."""
+    collector's feature map (`activetouch.features.obs_features`) undone."""
     return np.sinh(episodes.obs[..., 7:].astype(np.float64)) * np.asarray(OBS_SCALE[7:], np.float64)
 
 

@@ -14,7 +14,7 @@ SMALL = dict(latent_dim=6, obs_dim=3, action_dim=2, hidden_dim=16, n_layers=3, p
 
 
 def _params(dtype="float32", **kw):
-    return models.init_params(jax.random.key(0), ModelConfig(dtype=dtype, **SMALL, **kw))
+    return models.init_params(jax.random.key(0), ModelConfig(dtype=dtype, **(SMALL | kw)))
 
 
 def _batch(params, batch=4, length=5, seed=0):
@@ -183,3 +183,48 @@ def test_latent_overshoot_term_is_the_open_loop_latent_distance_to_the_filtered_
     np.testing.assert_allclose(weighted, base + 0.5 * m1["L_lat"], rtol=1e-5)
     with pytest.raises(ValueError, match="latent_overshoot_weight"):
         LossConfig(latent_overshoot_weight=-1.0)
+
+
+@pytest.mark.fast
+def test_free_space_term_sums_the_property_information_of_the_steps_without_force():
+    """L_free = sum over the steps whose wrist force is within free_space_force_n of rest of
+    1/2 log(P-bar^mm / P^mm); steps in contact add nothing, and its weight adds w * L_free."""
+    params = _params(obs_dim=13)
+    batch = _batch(params, batch=2, length=6)
+    force = jnp.asarray([0.1, 3.0, 0.2, 40.0, 0.0, 0.4])  # N along x, per step
+    obs = batch.obs.at[:, :, 7:10].set(0.0).at[:, :, 7].set(jnp.arcsinh(force / 5.0))
+    batch = batch.replace(obs=obs)
+    n = params.config.latent_dim
+    belief0 = jax.tree.map(lambda x: x[0], batch.belief0)
+    predicted, filtered = F.filter_sequence_with_predictions(params, belief0, batch.actions[0], obs[0])
+    gained = 0.5 * np.log(np.asarray(predicted.cov[:, n, n]) / np.asarray(filtered.cov[:, n, n]))
+    assert np.all(gained > 0)
+    want = gained[[0, 2, 4, 5]].sum()
+    got = losses.free_space_information(params, predicted, filtered, obs[0], 0.5)
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+    np.testing.assert_allclose(losses.free_space_information(params, predicted, filtered, obs[0], 0.05),
+                               gained[4], rtol=1e-5)
+    key = jax.random.key(7)
+    base, m0 = _loss_and_metrics(params, batch, key, LossConfig())
+    weighted, m1 = _loss_and_metrics(params, batch, key, LossConfig(free_space_weight=2.0))
+    assert "L_free" not in m0 and m1["L_free"] > 0
+    np.testing.assert_allclose(weighted, base + 2.0 * m1["L_free"], rtol=1e-5)
+    def l_free(p):
+        pred, filt = F.filter_sequence_with_predictions(p, belief0, batch.actions[0], obs[0])
+        return losses.free_space_information(p, pred, filt, obs[0], 0.5)
+
+    grad = jax.grad(l_free)(params)  # the model can lower it
+    assert max(float(jnp.max(jnp.abs(g))) for g in jax.tree.leaves(grad)) > 0
+    for bad in (dict(free_space_weight=-1.0), dict(free_space_force_n=0.0)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            LossConfig(**bad)
+
+
+@pytest.mark.fast
+def test_force_change_undoes_the_feature_map():
+    from activetouch.features import force_change_n, obs_features
+
+    rest = jnp.linspace(-1.0, 1.0, 13)
+    obs = rest.at[7:10].add(jnp.asarray([3.0, -4.0, 0.0])).at[10:].add(7.0)
+    np.testing.assert_allclose(force_change_n(obs_features(obs, rest)), 5.0, rtol=1e-5)
+    np.testing.assert_allclose(force_change_n(obs_features(rest, rest)), 0.0, atol=1e-6)
