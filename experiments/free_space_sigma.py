@@ -11,7 +11,11 @@ planner that minimises the sum of log sigma can lower its cost without touching.
 per (run, motion): MAE +- SE and mean final sigma (the task's units), the final sigma over the
 prior's, the 2-sigma coverage (0.954 calibrated) and the informative-contact rate; random
 waypoints' episodes also split by whether they made the informative contact (when some did and
-some did not), the same question without leaving the training data's motions.
+some did not), the same question without leaving the training data's motions; and the property
+information the filter's updates draw per step (nats, 1/2 log of the property's variance before
+over after the update), averaged over the steps whose wrist force is within the run's
+`train.loss.free_space_force_n` of rest ("no force") and over the others ("force"): where a
+still finger's or a free reach's sigma falls, and whether `train.loss.free_space_weight` stops it.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import numpy as np
 from activetouch.checkpoint import holds_checkpoint
 from activetouch.collect import Collector
 from activetouch.controllers import Controller
+from activetouch.features import force_change_n
 from activetouch.loop import Run
 from activetouch.metrics import evaluate_episodes, summarise
 
@@ -37,6 +42,22 @@ def still_controller() -> Controller:
     """A zero action at every step; no memory."""
     return Controller(lambda batch: jnp.zeros((batch, 0), jnp.float32),
                       lambda params, belief, obs_input, carry, key: (jnp.zeros(3, jnp.float32), carry))
+
+
+def update_information(cov, property_eps: float) -> np.ndarray:
+    """f[B, T] nats per update: 1/2 log((P_t^mm + eps^2) / P_{t+1}^mm) from the episodes' beliefs
+    cov f[B, T+1, n+1, n+1] (the belief before each action and after the last observation; the
+    time update adds only property_eps^2 to the property's variance)."""
+    p = np.asarray(cov[:, :, -1, -1], np.float64)
+    return 0.5 * np.log((p[:, :-1] + property_eps**2) / p[:, 1:])
+
+
+def information_split(info, free) -> dict:
+    """{"nats_free", "nats_force"}: the mean of info f[B, T] over the steps where free bool[B, T]
+    holds and over the others (NaN where there are none)."""
+    info, free = np.asarray(info), np.asarray(free, bool)
+    return {"nats_free": float(info[free].mean()) if free.any() else float("nan"),
+            "nats_force": float(info[~free].mean()) if (~free).any() else float("nan")}
 
 
 def motion_rows(run: Run, motion: str, episodes: int, seed: int) -> list[tuple[str, dict]]:
@@ -58,8 +79,10 @@ def motion_rows(run: Run, motion: str, episodes: int, seed: int) -> list[tuple[s
     if motion == "random":
         parts += contact_parts(mean, std, per_episode["truth"], collected.informative)
     prior = float(std[:, 0].mean())
-    return [(label, part | {"prior_sigma": prior, "episodes": int(rows.sum()),
-                            "truth": per_episode["truth"][rows].tolist()})
+    info = update_information(collected.cov, config.model.property_eps)
+    free = np.asarray(force_change_n(collected.obs)) < config.train.loss.free_space_force_n
+    return [(label, part | information_split(info[rows], free[rows])
+             | {"prior_sigma": prior, "episodes": int(rows.sum()), "truth": per_episode["truth"][rows].tolist()})
             for label, part, rows in parts]
 
 
@@ -77,11 +100,13 @@ def contact_parts(mean, std, truth, informative) -> list[tuple[str, dict, np.nda
 
 def markdown_row(name: str, motion: str, row: dict) -> str:
     """One table row of a motion_rows row: MAE +- SE and final sigma (the task's units), the final
-    sigma over the prior's, the 2-sigma coverage and the informative-contact rate."""
+    sigma over the prior's, the 2-sigma coverage, the informative-contact rate and the nats per
+    update without and with force ("-" where no step had it)."""
     contact = "-" if row["contact_rate"] is None else f"{row['contact_rate']:.0%}"
+    nats = [("-" if np.isnan(row[k]) else f"{row[k]:.4f}") for k in ("nats_free", "nats_force")]
     return (f"| {name} | {motion} | {row['mae']:.4f} +- {row['mae_std'] / np.sqrt(row['episodes']):.4f} "
             f"| {row['final_sigma']:.4f} | {row['final_sigma'] / row['prior_sigma']:.2f} "
-            f"| {row['coverage_2sigma']:.2f} | {contact} |")
+            f"| {row['coverage_2sigma']:.2f} | {contact} | {nats[0]} | {nats[1]} |")
 
 
 def main(argv=None) -> None:
@@ -95,8 +120,9 @@ def main(argv=None) -> None:
             p.error(f"{d} holds no checkpoints (not a run directory)")
     if args.episodes < 2:
         p.error(f"--episodes must be >= 2, got {args.episodes}")
-    print("| run | motion | MAE +- SE | final sigma | sigma / prior's | 2-sigma coverage | informative contact |")
-    print("|---|---|---|---|---|---|---|")
+    print("| run | motion | MAE +- SE | final sigma | sigma / prior's | 2-sigma coverage | informative contact "
+          "| nats per step, no force | nats per step, force |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for d in args.run_dirs:
         run = Run.resume(d)
         try:

@@ -43,8 +43,19 @@ def test_rows_carry_the_prior_sigma_and_the_same_properties_for_every_motion(tmp
     assert len(priors) == 1 and priors.pop() > 0  # the same prior before the first observation
     assert rows["still"]["truth"] == rows["random"]["truth"] == rows["hand"]["truth"]
     assert rows["still"]["contact_rate"] == 0.0
+    assert np.isnan(rows["still"]["nats_force"]) and rows["still"]["nats_free"] >= 0  # it never feels a force
     line = free_space_sigma.markdown_row("run", "still", rows["still"])
-    assert line.startswith("| run | still | ") and line.count("|") == 8
+    assert line.startswith("| run | still | ") and line.endswith(" | - |") and line.count("|") == 10
+
+
+def test_update_information_is_the_log_ratio_of_the_property_variances_and_splits_by_force():
+    cov = np.zeros((1, 3, 2, 2))
+    cov[0, :, -1, -1] = [1.0, 0.25, 0.25]
+    info = free_space_sigma.update_information(cov, property_eps=0.0)
+    np.testing.assert_allclose(info, [[0.5 * np.log(4.0), 0.0]])
+    split = free_space_sigma.information_split(info, np.array([[True, False]]))
+    assert split == pytest.approx({"nats_free": 0.5 * np.log(4.0), "nats_force": 0.0})
+    assert np.isnan(free_space_sigma.information_split(info, np.ones((1, 2), bool))["nats_force"])
 
 
 def test_random_episodes_split_by_the_informative_contact():
