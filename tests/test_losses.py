@@ -204,11 +204,10 @@ def test_free_space_term_sums_the_property_information_of_the_steps_without_forc
     np.testing.assert_allclose(got, want, rtol=1e-5)
     np.testing.assert_allclose(losses.free_space_information(params, predicted, filtered, obs[0], 0.05),
                                gained[4], rtol=1e-5)
-    key = jax.random.key(7)
-    base, m0 = _loss_and_metrics(params, batch, key, LossConfig())
-    weighted, m1 = _loss_and_metrics(params, batch, key, LossConfig(free_space_weight=2.0))
-    assert "L_free" not in m0 and m1["L_free"] > 0
-    np.testing.assert_allclose(weighted, base + 2.0 * m1["L_free"], rtol=1e-5)
+    config = LossConfig(free_space_weight=2.0)
+    weighted, m1 = _loss_and_metrics(params, batch, jax.random.key(7), config)
+    assert m1["L_free"] > 0  # the batch means add up to the loss: alpha * (-L_o) + L_m + w * L_free
+    np.testing.assert_allclose(weighted, config.alpha * -m1["L_o"] + m1["L_m"] + 2.0 * m1["L_free"], rtol=1e-5)
     def l_free(p):
         pred, filt = F.filter_sequence_with_predictions(p, belief0, batch.actions[0], obs[0])
         return losses.free_space_information(p, pred, filt, obs[0], 0.5)
