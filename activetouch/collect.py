@@ -7,8 +7,8 @@ the belief estimated while acting, and the observation features the filter sees.
 Backends: "mjx", the whole epoch as ONE compiled lax.scan of (controller, env step, filter);
 "c", a host loop of jitted controller and filter between C-MuJoCo physics steps. Observations
 enter the filter through the fixed feature map of `activetouch.features` (rest: the robot's
-reset observation). With LoopConfig.twins the controller acts in the first half of the batch and the second half repeats its commands in twin episodes (the same
-placement, a fresh property).
+reset observation). With LoopConfig.twins the controller acts in the first half of the batch and
+the second half repeats its commands in twin episodes (the same placement, a fresh property).
 """
 
 from __future__ import annotations
