@@ -18,6 +18,11 @@ import sys
 import numpy as np
 import pytest
 
+# About 130 s of the default suite's CPU time on 2 cores (two processes compile the planner and a
+# train step each), so it runs in `make test-slow`; tests/test_sharding.py keeps the same
+# equalities on one process's devices in `make test`.
+pytestmark = pytest.mark.slow
+
 TIMEOUT_S = 420
 RTOL, ATOL = 1e-5, 1e-6
 
