@@ -6,6 +6,15 @@ change, to the last bit. JAX keys its entries on the program, the compile option
 and the versions, but not on the CPU's instruction set: an entry written on one CPU may use
 instructions another lacks. So the cache lives in a folder per CPU (`machine.cpu_key`), and a
 clone shared between machines (a network home) keeps one cache for each.
+
+Processes that compile the same program at once (the demo's two methods, `make sweep JOBS=n`, the
+test workers) share the folder, which is what makes an empty cache pay. JAX writes an entry in
+place and locks the folder only when the cache has a size limit, so a process can read an entry
+another is still writing: JAX warns ("Error reading persistent compilation cache entry ...
+incomplete or truncated stream") and compiles that program afresh, with the same result. A size
+limit would lock, but JAX then scans the whole folder on every write (a write and a read took
+52 ms at 1,000 entries and 163 ms at 3,000 on a 2-core CPU beside two training runs), so the cache
+has none.
 """
 
 from __future__ import annotations
