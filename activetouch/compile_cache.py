@@ -12,9 +12,8 @@ test workers) share the folder, which is what makes an empty cache pay. JAX writ
 place and locks the folder only when the cache has a size limit, so a process can read an entry
 another is still writing: JAX warns ("Error reading persistent compilation cache entry ...
 incomplete or truncated stream") and compiles that program afresh, with the same result. A size
-limit would lock, but JAX then scans the whole folder on every write (a write and a read took
-52 ms at 1,000 entries and 163 ms at 3,000 on a 2-core CPU beside two training runs), so the cache
-has none.
+limit would lock, but JAX then reads every entry's size and access time on every write, a cost
+that grows with the folder (the test suite caches thousands of programs), so the cache has none.
 """
 
 from __future__ import annotations
