@@ -60,6 +60,18 @@ class ModelConfig:
     # at 1.0 they enter the GRU 20 times smaller than the O(1) observation features; 0.05 puts
     # them on the same footing.
     action_scale: float = 1.0
+    # Gate the property's input to the dynamics (and process noise) by touch: with a value F (N),
+    # the GRU sees g m with g = 1 while the wrist force that h predicts at the current latent mean
+    # differs from its reading at reset by at least F, else g = 0 (models.property_gate). No
+    # object's property reaches a finger that touches nothing, so the filter then draws no
+    # property information where the model predicts no force, by construction (the gate reads
+    # the prediction, not the reading, as the planner's simulated beliefs must), where the learned
+    # model otherwise lets its sigma fall with time (experiments/FINDINGS.md "Does the estimator's
+    # sigma follow the information?"). The same for every task. Beyond the paper. Measured: the
+    # trained model predicts 0.8-1.2 N where the wrist reads none, so the gate stays open there,
+    # and toppling's planner ends worse (FINDINGS "A property gated by the predicted touch").
+    # None = off.
+    property_gate_force_n: float | None = None
     cov_jitter: float = 1e-6  # diagonal boost added to the innovation covariance S before Cholesky
     joseph_update: bool = False  # covariance update in Joseph form (O(n^3) more work, more robust)
     dtype: str = "float32"  # "float32" or "float64" (float64 needs jax x64 enabled)
@@ -85,6 +97,14 @@ class ModelConfig:
                 f"ModelConfig.init_process_std must exceed std_floor={self.std_floor}, "
                 f"got {self.init_process_std!r}"
             )
+        if self.property_gate_force_n is not None and not (
+                isinstance(self.property_gate_force_n, (int, float)) and not isinstance(self.property_gate_force_n, bool)
+                and self.property_gate_force_n > 0):
+            raise ValueError(f"ModelConfig.property_gate_force_n must be None or a force > 0 (N), "
+                             f"got {self.property_gate_force_n!r}")
+        if self.property_gate_force_n is not None and self.obs_dim < 10:
+            raise ValueError(f"ModelConfig.property_gate_force_n reads the wrist force, observation features 7-9; "
+                             f"obs_dim={self.obs_dim} has none")
         if self.obs_std_floor is not None and not self.obs_std_floor > 0:
             raise ValueError(f"ModelConfig.obs_std_floor must be None or > 0, got {self.obs_std_floor!r}")
         if not self.init_obs_std > self.observation_std_floor:
@@ -185,6 +205,12 @@ class TrainConfig:
     # act, plan and evaluate with it (TrainState.inference_params); beyond the paper, which uses
     # the trained weights. 0 = off.
     ema_decay: float = 0.0
+    # > 0: decoupled weight decay (AdamW) of this rate on every kernel, none on biases: each step
+    # shrinks a kernel by learning_rate * weight_decay of itself, so weights that the gradients
+    # do not push consistently (a spurious effect of the property, say) decay towards 0. Beyond
+    # the paper, which uses Adam; on toppling it did not keep a still finger's sigma up
+    # (experiments/FINDINGS.md "Weight decay"). 0 = off.
+    weight_decay: float = 0.0
     clip_norm: float = 10.0
     batch_size: int = 64  # sub-sequences per step
     seq_len: int = 16  # L < T, the truncated-BPTT window
@@ -208,6 +234,9 @@ class TrainConfig:
         if not (isinstance(self.ema_decay, (int, float)) and not isinstance(self.ema_decay, bool)
                 and 0 <= self.ema_decay < 1):
             raise ValueError(f"TrainConfig.ema_decay must be a number in [0, 1) (0: no average), got {self.ema_decay!r}")
+        if not (isinstance(self.weight_decay, (int, float)) and not isinstance(self.weight_decay, bool)
+                and self.weight_decay >= 0):
+            raise ValueError(f"TrainConfig.weight_decay must be a number >= 0 (0: none), got {self.weight_decay!r}")
         if not isinstance(self.refilter_start, bool):
             raise ValueError(f"TrainConfig.refilter_start must be True or False, got {self.refilter_start!r}")
         if not (isinstance(self.max_skipped, int) and self.max_skipped >= 0):

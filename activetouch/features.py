@@ -26,3 +26,9 @@ def force_change_n(features):
     reading at reset, the feature map undone (columns after the first 13 are ignored)."""
     force = jnp.sinh(jnp.asarray(features, jnp.float32)[..., FORCE])
     return jnp.linalg.norm(force * jnp.broadcast_to(jnp.asarray(OBS_SCALE[FORCE], jnp.float32), force.shape), axis=-1)
+
+
+def is_free_space(features, force_n: float):
+    """f32[..., D >= 10] features -> bool[...]: the wrist feels no force, |F - F_rest| < force_n
+    (N; LossConfig.free_space_force_n)."""
+    return force_change_n(features) < force_n

@@ -55,7 +55,7 @@ import jax.numpy as jnp
 from activetouch import models
 from activetouch.config import LossConfig
 from activetouch.data import Batch
-from activetouch.features import force_change_n
+from activetouch.features import is_free_space
 from activetouch.filter import (
     Belief,
     filter_sequence_with_predictions,
@@ -141,7 +141,7 @@ def free_space_information(params, predicted: Belief, filtered: Belief, obs, for
     """L_free of one sequence (module doc): predicted, filtered Beliefs with leading T, obs f32[T, D]
     features (obs[t] the observation of the update from predicted[t] to filtered[t]) -> f32[] nats."""
     n = params.config.latent_dim
-    free = force_change_n(obs) < force_n
+    free = is_free_space(obs, force_n)
     gained = 0.5 * (jnp.log(predicted.cov[:, n, n]) - jnp.log(filtered.cov[:, n, n]))
     return jnp.sum(jnp.where(free, gained, 0.0))
 

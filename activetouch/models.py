@@ -8,7 +8,7 @@ the configured range).
 
 The GRU cell is written out (gates from two `nnx.Linear` maps, "reset after" form as in cuDNN):
 
-    z = sigmoid(Wx_z x + Uh_z h)         x = [m, a]
+    z = sigmoid(Wx_z x + Uh_z h)         x = [g m, a]   (g = property_gate: 1 unless gated)
     r = sigmoid(Wx_r x + Uh_r h)
     u = Uh_c h                           (Uh_* include their biases)
     c = tanh(Wx_c x + r * u)
@@ -29,6 +29,7 @@ import jax.numpy as jnp
 from flax import nnx, struct
 
 from activetouch.config import ModelConfig
+from activetouch.features import force_change_n
 
 
 def _inverse_softplus(y: float) -> float:
@@ -209,13 +210,15 @@ class Params:
 
     def linearise_dynamics_transposed(self, s, m, a):
         """Like linearise_dynamics with F_s TRANSPOSED (the planner's hot loop, no transpose)."""
-        s_next, f_s_t, f_x_t = self.module().dynamics.jacobian_transposed(s, _gru_input(self.config, m, a))
-        return s_next, f_s_t, f_x_t[0], process_std(self, s, m, a)
+        x, gate = _gru_input(self, s, m, a)
+        s_next, f_s_t, f_x_t = self.module().dynamics.jacobian_transposed(s, x)
+        return s_next, f_s_t, gate * f_x_t[0], process_std(self, s, m, a)
 
     def linearise_dynamics_factored(self, s, m, a):
         """Like linearise_dynamics with F_s as a `GRUStateJacobian` (applied, never formed)."""
-        s_next, f_s, f_x_t = self.module().dynamics.jacobian_factored(s, _gru_input(self.config, m, a))
-        return s_next, f_s, f_x_t[0], process_std(self, s, m, a)
+        x, gate = _gru_input(self, s, m, a)
+        s_next, f_s, f_x_t = self.module().dynamics.jacobian_factored(s, x)
+        return s_next, f_s, gate * f_x_t[0], process_std(self, s, m, a)
 
     def linearise_observation(self, s):
         """(o f32[D], H f32[D,n], obs_std f32[D])."""
@@ -246,26 +249,42 @@ def init_params(key: jax.Array, config: ModelConfig = ModelConfig()) -> Params:
     return Params(state=state, graphdef=graphdef, config=config)
 
 
-def _gru_input(config: ModelConfig, m: jax.Array, a: jax.Array) -> jax.Array:
-    """The dynamics' input [m, a / action_scale] f32[1 + A]."""
-    return jnp.concatenate([jnp.reshape(m, (1,)), a / config.action_scale])
+def property_gate(params: Params, s: jax.Array) -> jax.Array:
+    """f32[]: 1 where the property acts on the dynamics. Always 1 with
+    ModelConfig.property_gate_force_n None; else 1 while the wrist force that h(s) predicts
+    differs from its reading at reset by at least that many newtons, 0 below, held constant under
+    differentiation (the EKF linearises at the mean with the gate as it is there)."""
+    threshold = params.config.property_gate_force_n
+    if threshold is None:
+        return jnp.ones((), s.dtype)
+    touching = force_change_n(observe(params, s)) >= threshold
+    return jax.lax.stop_gradient(touching.astype(s.dtype))
+
+
+def _gru_input(params: Params, s: jax.Array, m: jax.Array, a: jax.Array):
+    """The dynamics' input [gate m, a / action_scale] f32[1 + A] and the gate f32[] (property_gate)."""
+    gate = property_gate(params, s)
+    return jnp.concatenate([jnp.reshape(gate * m, (1,)), a / params.config.action_scale]), gate
 
 
 def dynamics(params: Params, s: jax.Array, m: jax.Array, a: jax.Array) -> jax.Array:
     """f(s, m, a): s f32[n], m f32[] (normalised), a f32[A] -> s_next f32[n]."""
-    return params.module().dynamics(s, _gru_input(params.config, m, a))
+    x, _ = _gru_input(params, s, m, a)
+    return params.module().dynamics(s, x)
 
 
 def dynamics_jacobian(params: Params, s: jax.Array, m: jax.Array, a: jax.Array):
     """Analytic (s_next f32[n], F_s = df/ds f32[n, n], F_m = df/dm f32[n])."""
-    s_next, f_s, f_x = params.module().dynamics.jacobian(s, _gru_input(params.config, m, a))
-    return s_next, f_s, f_x[:, 0]
+    x, gate = _gru_input(params, s, m, a)
+    s_next, f_s, f_x = params.module().dynamics.jacobian(s, x)
+    return s_next, f_s, gate * f_x[:, 0]
 
 
 def process_std(params: Params, s: jax.Array, m: jax.Array, a: jax.Array) -> jax.Array:
     """Diagonal of the Cholesky factor of Sigma(s, m, a): f32[n], >= std_floor."""
     c = params.config
-    raw = params.module().process_noise(jnp.concatenate([s, _gru_input(c, m, a)]))
+    x, _ = _gru_input(params, s, m, a)
+    raw = params.module().process_noise(jnp.concatenate([s, x]))
     return _std_head(raw, c.init_process_std, c.std_floor)
 
 

@@ -1,4 +1,4 @@
-"""Training the filter: a jitted optax step (Adam after global-norm clipping) on truncated-BPTT
+"""Training the filter: a jitted optax step (Adam, or AdamW, after global-norm clipping) on truncated-BPTT
 batches, compiled epochs (lax.scan over steps), and the host loop with belief refreshes.
 
 The NaN rule. Inputs: `fit` (and `data.validate_batch` / `make_dataset`) reject non-finite data
@@ -43,12 +43,19 @@ class TrainState:
         return self.params if self.average is None else self.average
 
 
+def _is_matrix(params: Params):
+    """The weight-decay mask: True for the kernels (ndim >= 2), False for biases."""
+    return jax.tree.map(lambda leaf: jnp.ndim(leaf) >= 2, params)
+
+
 def make_optimizer(config: TrainConfig) -> optax.GradientTransformation:
-    """Global-norm clipping, then Adam (constant or cosine-decayed learning rate)."""
+    """Global-norm clipping, then Adam (constant or cosine-decayed learning rate); AdamW, decoupled
+    weight decay on the kernels alone, where TrainConfig.weight_decay > 0."""
     lr = config.learning_rate
     if config.decay_steps > 0:
         lr = optax.cosine_decay_schedule(lr, config.decay_steps, alpha=0.1)
-    return optax.chain(optax.clip_by_global_norm(config.clip_norm), optax.adam(lr))
+    adam = optax.adamw(lr, weight_decay=config.weight_decay, mask=_is_matrix) if config.weight_decay > 0 else optax.adam(lr)
+    return optax.chain(optax.clip_by_global_norm(config.clip_norm), adam)
 
 
 def init_train_state(params: Params, config: TrainConfig = TrainConfig()) -> TrainState:

@@ -16,6 +16,9 @@ information the filter's updates draw per step (nats, 1/2 log of the property's 
 over after the update), averaged over the steps whose wrist force is within the run's
 `train.loss.free_space_force_n` of rest ("no force") and over the others ("force"): where a
 still finger's or a free reach's sigma falls, and whether `train.loss.free_space_weight` stops it.
+The last column is the share of the steps without force after which the model, at the filtered
+mean, predicts a wrist force at least that far from rest: where `model.property_gate_force_n`
+would let the property act although nothing was touched.
 """
 
 from __future__ import annotations
@@ -31,7 +34,8 @@ import numpy as np
 from activetouch.checkpoint import holds_checkpoint
 from activetouch.collect import Collector
 from activetouch.controllers import Controller
-from activetouch.features import force_change_n
+from activetouch import models
+from activetouch.features import force_change_n, is_free_space
 from activetouch.loop import Run
 from activetouch.metrics import evaluate_episodes, summarise
 
@@ -60,6 +64,17 @@ def information_split(info, free) -> dict:
             "nats_force": float(info[~free].mean()) if (~free).any() else float("nan")}
 
 
+def predicted_force_where_none(params, mean, free, force_n: float) -> float:
+    """The share of the steps without force (free bool[B, T]) after which the model predicts a
+    wrist force change >= force_n (N) at the filtered mean (mean f[B, T+1, n+1], the beliefs of
+    an episode); NaN where no step was free."""
+    n = params.config.latent_dim
+    latent = jnp.asarray(mean[:, 1:, :n], jnp.float32)
+    predicted = np.asarray(jax.vmap(jax.vmap(lambda s: force_change_n(models.observe(params, s))))(latent))
+    free = np.asarray(free, bool)
+    return float((predicted[free] >= force_n).mean()) if free.any() else float("nan")
+
+
 def motion_rows(run: Run, motion: str, episodes: int, seed: int) -> list[tuple[str, dict]]:
     """The final model of `run` filtering `episodes` fresh episodes of `motion` (one of MOTIONS;
     the same key for every motion, so the same properties): [(label, row)], the motion's row and,
@@ -80,8 +95,10 @@ def motion_rows(run: Run, motion: str, episodes: int, seed: int) -> list[tuple[s
         parts += contact_parts(mean, std, per_episode["truth"], collected.informative)
     prior = float(std[:, 0].mean())
     info = update_information(collected.cov, config.model.property_eps)
-    free = np.asarray(force_change_n(collected.obs)) < config.train.loss.free_space_force_n
+    force_n = config.train.loss.free_space_force_n
+    free = np.asarray(is_free_space(collected.obs, force_n))
     return [(label, part | information_split(info[rows], free[rows])
+             | {"predicted_force_where_none": predicted_force_where_none(params, np.asarray(collected.mean)[rows], free[rows], force_n)}
              | {"prior_sigma": prior, "episodes": int(rows.sum()), "truth": per_episode["truth"][rows].tolist()})
             for label, part, rows in parts]
 
@@ -100,13 +117,15 @@ def contact_parts(mean, std, truth, informative) -> list[tuple[str, dict, np.nda
 
 def markdown_row(name: str, motion: str, row: dict) -> str:
     """One table row of a motion_rows row: MAE +- SE and final sigma (the task's units), the final
-    sigma over the prior's, the 2-sigma coverage, the informative-contact rate and the nats per
-    update without and with force ("-" where no step had it)."""
+    sigma over the prior's, the 2-sigma coverage, the informative-contact rate, the nats per
+    update without and with force and the share of steps without force after which the model
+    predicts one ("-" where no step had it)."""
     contact = "-" if row["contact_rate"] is None else f"{row['contact_rate']:.0%}"
     nats = [("-" if np.isnan(row[k]) else f"{row[k]:.4f}") for k in ("nats_free", "nats_force")]
+    phantom = "-" if np.isnan(row["predicted_force_where_none"]) else f"{row['predicted_force_where_none']:.0%}"
     return (f"| {name} | {motion} | {row['mae']:.4f} +- {row['mae_std'] / np.sqrt(row['episodes']):.4f} "
             f"| {row['final_sigma']:.4f} | {row['final_sigma'] / row['prior_sigma']:.2f} "
-            f"| {row['coverage_2sigma']:.2f} | {contact} | {nats[0]} | {nats[1]} |")
+            f"| {row['coverage_2sigma']:.2f} | {contact} | {nats[0]} | {nats[1]} | {phantom} |")
 
 
 def main(argv=None) -> None:
@@ -121,8 +140,8 @@ def main(argv=None) -> None:
     if args.episodes < 2:
         p.error(f"--episodes must be >= 2, got {args.episodes}")
     print("| run | motion | MAE +- SE | final sigma | sigma / prior's | 2-sigma coverage | informative contact "
-          "| nats per step, no force | nats per step, force |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| nats per step, no force | nats per step, force | force predicted where none |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for d in args.run_dirs:
         run = Run.resume(d)
         try:

@@ -44,8 +44,10 @@ def test_rows_carry_the_prior_sigma_and_the_same_properties_for_every_motion(tmp
     assert rows["still"]["truth"] == rows["random"]["truth"] == rows["hand"]["truth"]
     assert rows["still"]["contact_rate"] == 0.0
     assert np.isnan(rows["still"]["nats_force"]) and rows["still"]["nats_free"] >= 0  # it never feels a force
+    assert 0.0 <= rows["still"]["predicted_force_where_none"] <= 1.0  # every still step is without force
     line = free_space_sigma.markdown_row("run", "still", rows["still"])
-    assert line.startswith("| run | still | ") and line.endswith(" | - |") and line.count("|") == 10
+    assert line.startswith("| run | still | ") and line.count("|") == 11
+    assert line.split("|")[-3].strip() == "-"  # nats with force: a still finger has no such step
 
 
 def test_update_information_is_the_log_ratio_of_the_property_variances_and_splits_by_force():
@@ -77,3 +79,20 @@ def test_a_directory_without_checkpoints_is_refused_before_any_run_is_evaluated(
         with pytest.raises(SystemExit):
             free_space_sigma.main([str(tmp_path / name)])
         assert f"{tmp_path / name} holds no checkpoints" in capsys.readouterr().err
+
+
+def test_predicted_force_where_none_counts_free_steps_whose_filtered_mean_predicts_a_force():
+    from activetouch import models
+    from activetouch.config import ModelConfig
+    from activetouch.features import force_change_n
+
+    params = models.init_params(jax.random.key(0), ModelConfig(latent_dim=4, hidden_dim=8, n_layers=2))
+    latent = np.array([0.5, -1.0, 0.3, 0.8], np.float32)
+    mean = np.zeros((2, 4, 5), np.float32)  # 2 episodes of 3 steps, the same latent throughout
+    mean[:, :, :4] = latent
+    predicted = float(force_change_n(models.observe(params, latent)))
+    assert predicted > 0
+    free = np.array([[True, True, False], [True, False, False]])
+    assert free_space_sigma.predicted_force_where_none(params, mean, free, 0.5 * predicted) == 1.0
+    assert free_space_sigma.predicted_force_where_none(params, mean, free, 2.0 * predicted) == 0.0
+    assert np.isnan(free_space_sigma.predicted_force_where_none(params, mean, np.zeros_like(free), 0.5))

@@ -221,9 +221,12 @@ def test_free_space_term_sums_the_property_information_of_the_steps_without_forc
 
 @pytest.mark.fast
 def test_force_change_undoes_the_feature_map():
-    from activetouch.features import force_change_n, obs_features
+    from activetouch.features import force_change_n, is_free_space, obs_features
 
     rest = jnp.linspace(-1.0, 1.0, 13)
     obs = rest.at[7:10].add(jnp.asarray([3.0, -4.0, 0.0])).at[10:].add(7.0)
     np.testing.assert_allclose(force_change_n(obs_features(obs, rest)), 5.0, rtol=1e-5)
     np.testing.assert_allclose(force_change_n(obs_features(rest, rest)), 0.0, atol=1e-6)
+    both = obs_features(jnp.stack([obs, rest]), rest)  # a 5 N push, then rest
+    np.testing.assert_array_equal(is_free_space(both, 5.5), [True, True])
+    np.testing.assert_array_equal(is_free_space(both, 0.5), [False, True])

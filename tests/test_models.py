@@ -182,3 +182,40 @@ def test_action_scale_divides_the_action_the_dynamics_and_process_noise_see():
     assert not np.allclose(models.dynamics(scaled, s, m, a), models.dynamics(plain, s, m, a))
     with pytest.raises(ValueError, match="action_scale"):
         ModelConfig(**SMALL, action_scale=0.0)
+
+
+@pytest.mark.fast
+def test_property_gate_cuts_the_property_out_of_the_dynamics_without_predicted_force():
+    """ModelConfig.property_gate_force_n F: where the wrist force h(s) predicts changes by >= F
+    the model is the ungated one; below F it is the ungated one at m = 0, with F_m = 0 in every
+    linearisation, so the filter's property sigma follows the prior and its random walk alone."""
+    from activetouch import filter as F
+    from activetouch.features import force_change_n
+
+    sizes = dict(SMALL, obs_dim=13)
+    plain = _perturbed(models.init_params(jax.random.key(0), ModelConfig(**sizes)), jax.random.key(2))
+    s, m, a = _point(plain.config)
+    predicted = float(force_change_n(models.observe(plain, s)))
+    touching = dataclasses.replace(plain, config=plain.config.replace(property_gate_force_n=0.5 * predicted))
+    free = dataclasses.replace(plain, config=plain.config.replace(property_gate_force_n=2.0 * predicted))
+    assert float(models.property_gate(touching, s)) == 1.0 and float(models.property_gate(free, s)) == 0.0
+    for gated, m_seen in ((touching, m), (free, jnp.zeros_like(m))):
+        for method in ("linearise_dynamics", "linearise_dynamics_transposed", "transition"):
+            got, want = getattr(gated, method)(s, m, a), getattr(plain, method)(s, m_seen, a)
+            if method != "transition":  # F_m: the ungated one where touching, zero where free
+                want = (*want[:2], want[2] if gated is touching else jnp.zeros_like(want[2]), want[3])
+            jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-6), got, want)
+        np.testing.assert_allclose(gated.linearise_dynamics_factored(s, m, a)[2], gated.linearise_dynamics(s, m, a)[2],
+                                   rtol=1e-5, atol=1e-6)
+    assert float(jnp.max(jnp.abs(plain.linearise_dynamics(s, m, a)[2]))) > 0
+    # A filter that never predicts force (F huge) draws no property information from any reading.
+    never = dataclasses.replace(plain, config=plain.config.replace(property_gate_force_n=1e9))
+    obs = jax.random.normal(jax.random.key(1), (20, 13))
+    actions = jax.random.normal(jax.random.key(2), (20, 3))
+    _, filtered = F.filter_sequence_with_predictions(never, F.initial_belief(never), actions, obs)
+    np.testing.assert_allclose(float(jnp.sqrt(filtered.cov[-1, -1, -1])), (0.3 ** 2 + 20 * 1e-3 ** 2) ** 0.5, rtol=1e-4)
+    for bad in (0.0, -1.0, True, "0.5"):
+        with pytest.raises(ValueError, match="property_gate_force_n"):
+            ModelConfig(**sizes, property_gate_force_n=bad)
+    with pytest.raises(ValueError, match="obs_dim"):
+        ModelConfig(**SMALL, property_gate_force_n=0.5)

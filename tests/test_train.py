@@ -141,6 +141,26 @@ def test_weight_average_follows_the_trained_params_and_skips_with_them():
             TrainConfig(ema_decay=bad)
 
 
+def test_weight_decay_shrinks_kernels_alone_by_the_learning_rate_times_the_rate():
+    params, dataset, plain = _setup()
+    decayed = train.init_train_state(params, dataclasses.replace(SMALL_TRAIN, weight_decay=0.5))
+    batch = SAMPLE(dataset, jax.random.key(0), 4, 8)
+    (after_plain, _), (after_decayed, _) = STEP(plain, batch, jax.random.key(1)), STEP(decayed, batch, jax.random.key(1))
+    shrink = SMALL_TRAIN.learning_rate * 0.5
+    kernels = 0
+    for start, a, b in zip(*(jax.tree.leaves(x) for x in (params, after_plain.params, after_decayed.params))):
+        start, a, b = (np.asarray(x) for x in (start, a, b))
+        if start.ndim >= 2:  # AdamW: the same Adam step, then minus lr * rate * the weight before it
+            kernels += 1
+            np.testing.assert_allclose(b, a - shrink * start, rtol=1e-5, atol=1e-7)
+        else:  # biases are not decayed
+            np.testing.assert_array_equal(b, a)
+    assert kernels > 0
+    for bad in (-0.1, True, "0.1"):
+        with pytest.raises(ValueError, match="weight_decay"):
+            TrainConfig(weight_decay=bad)
+
+
 @pytest.mark.fast
 def test_bad_data_raises_clear_errors():
     params, dataset, state = _setup()
