@@ -68,7 +68,7 @@ class ModelConfig:
     # the prediction, not the reading, as the planner's simulated beliefs must), where the learned
     # model otherwise lets its sigma fall with time (experiments/FINDINGS.md "Does the estimator's
     # sigma follow the information?"). The same for every task. Beyond the paper. Measured: the
-    # trained model predicts 0.8-1.2 N where the wrist reads none, so the gate stays open there,
+    # trained model predicts >= 0.5 N where the wrist reads none, so the gate stays open there,
     # and toppling's planner ends worse (FINDINGS "A property gated by the predicted touch").
     # None = off.
     property_gate_force_n: float | None = None
