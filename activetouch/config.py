@@ -61,16 +61,17 @@ class ModelConfig:
     # them on the same footing.
     action_scale: float = 1.0
     # Gate the property's input to the dynamics (and process noise) by touch: with a value F (N),
-    # the GRU sees g m with g = 1 while the wrist force that h predicts at the current latent mean
-    # differs from its reading at reset by at least F, else g = 0 (models.property_gate). No
-    # object's property reaches a finger that touches nothing, so the filter then draws no
-    # property information where the model predicts no force, by construction (the gate reads
-    # the prediction, not the reading, as the planner's simulated beliefs must), where the learned
+    # the GRU and the process-noise net see g m with g = 1 while the wrist force that h predicts
+    # at the latent mean (a sigma point under the UKF) differs from its reading at reset by at
+    # least F, else g = 0 (models.property_gate). No object's property reaches a finger that
+    # touches nothing, so no new property information enters where the model predicts no force
+    # (the gate reads the prediction, not the reading, as the planner's simulated beliefs must;
+    # what earlier open steps put into the covariance still flows), where the learned
     # model otherwise lets its sigma fall with time (experiments/FINDINGS.md "Does the estimator's
     # sigma follow the information?"). The same for every task. Beyond the paper. Measured: the
-    # trained model predicts >= 0.5 N where the wrist reads none, so the gate stays open there,
-    # and toppling's planner ends worse (FINDINGS "A property gated by the predicted touch").
-    # None = off.
+    # trained model predicts >= 0.5 N for a still finger, whose wrist reads none, so the gate
+    # stays open there, and toppling's planner ends worse (FINDINGS "A property gated by the
+    # predicted touch"). None = off.
     property_gate_force_n: float | None = None
     cov_jitter: float = 1e-6  # diagonal boost added to the innovation covariance S before Cholesky
     joseph_update: bool = False  # covariance update in Joseph form (O(n^3) more work, more robust)

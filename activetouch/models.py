@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from flax import nnx, struct
 
 from activetouch.config import ModelConfig
-from activetouch.features import force_change_n
+from activetouch.features import is_free_space
 
 
 def _inverse_softplus(y: float) -> float:
@@ -205,20 +205,21 @@ class Params:
     # providing them (e.g. the exact systems of activetouch/synthetic.py) can be filtered.
     def linearise_dynamics(self, s, m, a):
         """(s_next f32[n], F_s f32[n,n], F_m f32[n], process_std f32[n])."""
-        s_next, f_s, f_m = dynamics_jacobian(self, s, m, a)
-        return s_next, f_s, f_m, process_std(self, s, m, a)
+        x, gate = _gru_input(self, s, m, a)
+        s_next, f_s, f_x = self.module().dynamics.jacobian(s, x)
+        return s_next, f_s, gate * f_x[:, 0], _process_std_of_input(self, s, x)
 
     def linearise_dynamics_transposed(self, s, m, a):
         """Like linearise_dynamics with F_s TRANSPOSED (the planner's hot loop, no transpose)."""
         x, gate = _gru_input(self, s, m, a)
         s_next, f_s_t, f_x_t = self.module().dynamics.jacobian_transposed(s, x)
-        return s_next, f_s_t, gate * f_x_t[0], process_std(self, s, m, a)
+        return s_next, f_s_t, gate * f_x_t[0], _process_std_of_input(self, s, x)
 
     def linearise_dynamics_factored(self, s, m, a):
         """Like linearise_dynamics with F_s as a `GRUStateJacobian` (applied, never formed)."""
         x, gate = _gru_input(self, s, m, a)
         s_next, f_s, f_x_t = self.module().dynamics.jacobian_factored(s, x)
-        return s_next, f_s, gate * f_x_t[0], process_std(self, s, m, a)
+        return s_next, f_s, gate * f_x_t[0], _process_std_of_input(self, s, x)
 
     def linearise_observation(self, s):
         """(o f32[D], H f32[D,n], obs_std f32[D])."""
@@ -228,7 +229,8 @@ class Params:
     # Jacobian-free evaluations, used by the unscented filter (activetouch/ukf.py).
     def transition(self, s, m, a):
         """(s_next f32[n], process_std f32[n])."""
-        return dynamics(self, s, m, a), process_std(self, s, m, a)
+        x, _ = _gru_input(self, s, m, a)
+        return self.module().dynamics(s, x), _process_std_of_input(self, s, x)
 
     def emission(self, s):
         """(o f32[D], obs_std f32[D])."""
@@ -250,14 +252,15 @@ def init_params(key: jax.Array, config: ModelConfig = ModelConfig()) -> Params:
 
 
 def property_gate(params: Params, s: jax.Array) -> jax.Array:
-    """f32[]: 1 where the property acts on the dynamics. Always 1 with
-    ModelConfig.property_gate_force_n None; else 1 while the wrist force that h(s) predicts
-    differs from its reading at reset by at least that many newtons, 0 below, held constant under
-    differentiation (the EKF linearises at the mean with the gate as it is there)."""
+    """f32[]: 1 where the property acts on the dynamics and process noise. Always 1 with
+    ModelConfig.property_gate_force_n None; else 1 while the wrist force that h(s) predicts at the
+    latent s (the EKF's mean, a UKF sigma point, a simulated state in the planner) differs from
+    its reading at reset by at least that many newtons, 0 below, held constant under
+    differentiation (the EKF linearises with the gate as it is at the mean)."""
     threshold = params.config.property_gate_force_n
     if threshold is None:
         return jnp.ones((), s.dtype)
-    touching = force_change_n(observe(params, s)) >= threshold
+    touching = ~is_free_space(observe(params, s), threshold)
     return jax.lax.stop_gradient(touching.astype(s.dtype))
 
 
@@ -282,8 +285,13 @@ def dynamics_jacobian(params: Params, s: jax.Array, m: jax.Array, a: jax.Array):
 
 def process_std(params: Params, s: jax.Array, m: jax.Array, a: jax.Array) -> jax.Array:
     """Diagonal of the Cholesky factor of Sigma(s, m, a): f32[n], >= std_floor."""
-    c = params.config
     x, _ = _gru_input(params, s, m, a)
+    return _process_std_of_input(params, s, x)
+
+
+def _process_std_of_input(params: Params, s: jax.Array, x: jax.Array) -> jax.Array:
+    """process_std given the dynamics' input x = _gru_input(...)[0] (computed once per step)."""
+    c = params.config
     raw = params.module().process_noise(jnp.concatenate([s, x]))
     return _std_head(raw, c.init_process_std, c.std_floor)
 

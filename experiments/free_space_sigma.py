@@ -17,8 +17,9 @@ over after the update), averaged over the steps whose wrist force is within the 
 `train.loss.free_space_force_n` of rest ("no force") and over the others ("force"): where a
 still finger's or a free reach's sigma falls, and whether `train.loss.free_space_weight` stops it.
 The last column is the share of the steps without force after which the model, at the filtered
-mean, predicts a wrist force at least that far from rest: where `model.property_gate_force_n`
-would let the property act although nothing was touched.
+mean, predicts a wrist force at least `model.property_gate_force_n` from rest (the free-space
+threshold where the run has no gate): where the gate lets the property act although nothing was
+touched.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from activetouch.checkpoint import holds_checkpoint
 from activetouch.collect import Collector
 from activetouch.controllers import Controller
 from activetouch import models
-from activetouch.features import force_change_n, is_free_space
+from activetouch.features import is_free_space
 from activetouch.loop import Run
 from activetouch.metrics import evaluate_episodes, summarise
 
@@ -65,14 +66,15 @@ def information_split(info, free) -> dict:
 
 
 def predicted_force_where_none(params, mean, free, force_n: float) -> float:
-    """The share of the steps without force (free bool[B, T]) after which the model predicts a
-    wrist force change >= force_n (N) at the filtered mean (mean f[B, T+1, n+1], the beliefs of
-    an episode); NaN where no step was free."""
+    """The share of the steps without force (free bool[B, T]: step t's reading) after which the
+    model predicts a wrist force change >= force_n (N) at the filtered mean (mean f[B, T+1, n+1],
+    the beliefs of an episode, mean[:, t + 1] the one after step t's reading); NaN where no step
+    was free."""
     n = params.config.latent_dim
     latent = jnp.asarray(mean[:, 1:, :n], jnp.float32)
-    predicted = np.asarray(jax.vmap(jax.vmap(lambda s: force_change_n(models.observe(params, s))))(latent))
+    touching = np.asarray(jax.vmap(jax.vmap(lambda s: ~is_free_space(models.observe(params, s), force_n)))(latent))
     free = np.asarray(free, bool)
-    return float((predicted[free] >= force_n).mean()) if free.any() else float("nan")
+    return float(touching[free].mean()) if free.any() else float("nan")
 
 
 def motion_rows(run: Run, motion: str, episodes: int, seed: int) -> list[tuple[str, dict]]:
@@ -95,10 +97,12 @@ def motion_rows(run: Run, motion: str, episodes: int, seed: int) -> list[tuple[s
         parts += contact_parts(mean, std, per_episode["truth"], collected.informative)
     prior = float(std[:, 0].mean())
     info = update_information(collected.cov, config.model.property_eps)
-    force_n = config.train.loss.free_space_force_n
-    free = np.asarray(is_free_space(collected.obs, force_n))
+    free = np.asarray(is_free_space(collected.obs, config.train.loss.free_space_force_n))
+    gate_n = config.model.property_gate_force_n
+    gate_n = config.train.loss.free_space_force_n if gate_n is None else gate_n
     return [(label, part | information_split(info[rows], free[rows])
-             | {"predicted_force_where_none": predicted_force_where_none(params, np.asarray(collected.mean)[rows], free[rows], force_n)}
+             | {"predicted_force_where_none": predicted_force_where_none(params, np.asarray(collected.mean)[rows],
+                                                                         free[rows], gate_n)}
              | {"prior_sigma": prior, "episodes": int(rows.sum()), "truth": per_episode["truth"][rows].tolist()})
             for label, part, rows in parts]
 

@@ -44,7 +44,7 @@ def test_rows_carry_the_prior_sigma_and_the_same_properties_for_every_motion(tmp
     assert rows["still"]["truth"] == rows["random"]["truth"] == rows["hand"]["truth"]
     assert rows["still"]["contact_rate"] == 0.0
     assert np.isnan(rows["still"]["nats_force"]) and rows["still"]["nats_free"] >= 0  # it never feels a force
-    assert 0.0 <= rows["still"]["predicted_force_where_none"] <= 1.0  # every still step is without force
+    assert 0.0 <= rows["still"]["predicted_force_where_none"] <= 1.0  # a share, not NaN: every still step is free
     line = free_space_sigma.markdown_row("run", "still", rows["still"])
     assert line.startswith("| run | still | ") and line.count("|") == 11
     assert line.split("|")[-3].strip() == "-"  # nats with force: a still finger has no such step
@@ -87,12 +87,17 @@ def test_predicted_force_where_none_counts_free_steps_whose_filtered_mean_predic
     from activetouch.features import force_change_n
 
     params = models.init_params(jax.random.key(0), ModelConfig(latent_dim=4, hidden_dim=8, n_layers=2))
-    latent = np.array([0.5, -1.0, 0.3, 0.8], np.float32)
-    mean = np.zeros((2, 4, 5), np.float32)  # 2 episodes of 3 steps, the same latent throughout
-    mean[:, :, :4] = latent
-    predicted = float(force_change_n(models.observe(params, latent)))
-    assert predicted > 0
-    free = np.array([[True, True, False], [True, False, False]])
-    assert free_space_sigma.predicted_force_where_none(params, mean, free, 0.5 * predicted) == 1.0
-    assert free_space_sigma.predicted_force_where_none(params, mean, free, 2.0 * predicted) == 0.0
-    assert np.isnan(free_space_sigma.predicted_force_where_none(params, mean, np.zeros_like(free), 0.5))
+    low, high = np.zeros(4, np.float32), np.array([0.5, -1.0, 0.3, 0.8], np.float32)
+    force = [float(force_change_n(models.observe(params, x))) for x in (low, high)]
+    assert force[0] < force[1]
+    threshold = 0.5 * (force[0] + force[1])  # `high` predicts a force, `low` none
+    # One episode of 4 steps; mean[:, t + 1] is the belief after step t's reading.
+    mean = np.zeros((1, 5, 5), np.float32)
+    mean[0, 0, :4] = low  # the prior
+    mean[0, 1:, :4] = [high, low, low, low]  # after steps 0..3
+    free = np.array([[True, False, True, True]])
+    # Free steps 0, 2, 3: a force predicted after step 0 alone (read against the belief before
+    # each step, mean[:, :-1], it would be none; ignoring the mask, 1 of 4).
+    assert free_space_sigma.predicted_force_where_none(params, mean, free, threshold) == pytest.approx(1 / 3)
+    assert free_space_sigma.predicted_force_where_none(params, mean, np.ones_like(free), threshold) == 0.25
+    assert np.isnan(free_space_sigma.predicted_force_where_none(params, mean, np.zeros_like(free), threshold))
