@@ -129,11 +129,6 @@ class GRUCell(nnx.Module):
         h_next, f_h, f_x_t = self.jacobian_factored(h, x)
         return h_next, f_h.dense_transposed(), f_x_t
 
-    def jacobian(self, h: jax.Array, x: jax.Array):
-        """(h' f32[n], dh'/dh f32[n, n], dh'/dx f32[n, X]): the transposes of jacobian_transposed."""
-        h_next, f_h_t, f_x_t = self.jacobian_transposed(h, x)
-        return h_next, f_h_t.T, f_x_t.T
-
 
 class ResidualMLP(nnx.Module):
     """n_layers hidden layers of width `hidden`: a projection then (n_layers - 1) residual layers
@@ -205,21 +200,16 @@ class Params:
     # providing them (e.g. the exact systems of activetouch/synthetic.py) can be filtered.
     def linearise_dynamics(self, s, m, a):
         """(s_next f32[n], F_s f32[n,n], F_m f32[n], process_std f32[n])."""
-        x, gate = _gru_input(self, s, m, a)
-        s_next, f_s, f_x = self.module().dynamics.jacobian(s, x)
-        return s_next, f_s, gate * f_x[:, 0], _process_std_of_input(self, s, x)
+        s_next, f_s_t, f_m, q_std = self.linearise_dynamics_transposed(s, m, a)
+        return s_next, f_s_t.T, f_m, q_std
 
     def linearise_dynamics_transposed(self, s, m, a):
         """Like linearise_dynamics with F_s TRANSPOSED (the planner's hot loop, no transpose)."""
-        x, gate = _gru_input(self, s, m, a)
-        s_next, f_s_t, f_x_t = self.module().dynamics.jacobian_transposed(s, x)
-        return s_next, f_s_t, gate * f_x_t[0], _process_std_of_input(self, s, x)
+        return _linearised(self, s, m, a, self.module().dynamics.jacobian_transposed)
 
     def linearise_dynamics_factored(self, s, m, a):
         """Like linearise_dynamics with F_s as a `GRUStateJacobian` (applied, never formed)."""
-        x, gate = _gru_input(self, s, m, a)
-        s_next, f_s, f_x_t = self.module().dynamics.jacobian_factored(s, x)
-        return s_next, f_s, gate * f_x_t[0], _process_std_of_input(self, s, x)
+        return _linearised(self, s, m, a, self.module().dynamics.jacobian_factored)
 
     def linearise_observation(self, s):
         """(o f32[D], H f32[D,n], obs_std f32[D])."""
@@ -278,9 +268,17 @@ def dynamics(params: Params, s: jax.Array, m: jax.Array, a: jax.Array) -> jax.Ar
 
 def dynamics_jacobian(params: Params, s: jax.Array, m: jax.Array, a: jax.Array):
     """Analytic (s_next f32[n], F_s = df/ds f32[n, n], F_m = df/dm f32[n])."""
+    s_next, f_s, f_m, _ = params.linearise_dynamics(s, m, a)
+    return s_next, f_s, f_m
+
+
+def _linearised(params: Params, s, m, a, jacobian):
+    """(s_next f32[n], F_s in the form `jacobian` builds, F_m f32[n], process_std f32[n]), the
+    dynamics' input computed once: `jacobian(s, x)` is a GRUCell method returning
+    (h', F_s, (dh'/dx)^T f32[1 + A, n]); F_m is its property row times the gate."""
     x, gate = _gru_input(params, s, m, a)
-    s_next, f_s, f_x = params.module().dynamics.jacobian(s, x)
-    return s_next, f_s, gate * f_x[:, 0]
+    s_next, f_s, f_x_t = jacobian(s, x)
+    return s_next, f_s, gate * f_x_t[0], _process_std_of_input(params, s, x)
 
 
 def process_std(params: Params, s: jax.Array, m: jax.Array, a: jax.Array) -> jax.Array:
