@@ -8,10 +8,15 @@ a Gaussian (mean, sigma) of the normalised property after every step, trained on
 negative log likelihood as the paper's property loss (summed over the steps), held out on fresh
 episodes. If it reads the property far better than the EKF does from the same `--train`
 episodes (`offline_estimator.py`, same task, motion and seed), the estimator, not the data, is
-what limits; if it stops where the EKF stops, the data are.
+what limits; if it stops where the EKF stops, what limits is how learnable the data are at that
+budget, for both learners.
 
     python experiments/discriminative_readout.py --task toppling --motion random --train 304
     python experiments/discriminative_readout.py --task mass --motion random --train 960
+    python experiments/discriminative_readout.py --task mass --train 960 --config plan.waypoint_switch_prob=0.05
+
+With `--config KEY=VALUE` (the loop config's fields, as in `offline_estimator.py`) the episodes
+come from another motion, e.g. other random waypoints: how learnable are its data?
 
 Episodes are drawn exactly as `offline_estimator.py` draws them (training seed S, held-out seed
 S + 1000), so its tables are the EKF's side of the comparison. MAE is a fraction of the
@@ -31,9 +36,10 @@ from flax import nnx
 from offline_estimator import error_summary  # experiments/offline_estimator.py (this folder)
 from random_reach import collect_episodes  # experiments/random_reach.py (this folder)
 
+from activetouch.loop_config import apply_overrides
 from activetouch.presets import CPU_TASKS, cpu_config
 
-ACTION_SCALE_M = 0.05  # m per input unit of an action (the controller's per-step clip)
+ACTION_SCALE_M = 0.05  # m per input unit of an action (PlanConfig.action_limit_m's default, the per-step clip)
 
 
 class ReadOut(nnx.Module):
@@ -50,14 +56,16 @@ class ReadOut(nnx.Module):
 
 
 def gaussian_nll(mean, log_sigma, target):
-    """Mean over episodes of the summed (over T) Gaussian negative log likelihood of `target` f32[B]
-    under (mean, exp(log_sigma)) f32[B, T]; the constant dropped."""
+    """Mean over episodes of the summed (over T) Gaussian negative log likelihood (nats) of `target`
+    f32[B] under (mean, exp(log_sigma)) f32[B, T], all in normalised property units (range 1); the
+    constant dropped."""
     z = (target[:, None] - mean) * jnp.exp(-log_sigma)
     return jnp.mean(jnp.sum(0.5 * z**2 + log_sigma, axis=1))
 
 
 def inputs_of(episodes) -> np.ndarray:
-    """f32[B, T, D + 3]: each step's features and its action (the one taken before that reading)."""
+    """f32[B, T, D + 3], unitless: each step's features and its action (the one taken before that
+    reading, m / ACTION_SCALE_M)."""
     return np.concatenate([episodes.obs, episodes.actions / ACTION_SCALE_M], axis=-1).astype(np.float32)
 
 
@@ -106,15 +114,23 @@ def main(argv=None) -> None:
     p.add_argument("--batch", type=int, default=32, help="episodes per step")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--config", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a field of the config, e.g. plan.waypoint_switch_prob=0.05 (repeatable)")
     args = p.parse_args(argv)
     if min(args.train, args.test, args.hidden, args.steps, args.every, args.batch) < 1 or args.lr <= 0:
         raise SystemExit("--train, --test, --hidden, --steps, --every, --batch and --lr must be positive")
     if args.batch > args.train:
         raise SystemExit(f"--batch ({args.batch}) exceeds --train ({args.train})")
-    low, high = cpu_config(args.task, args.motion, args.seed).resolved().task_config().property_range
+    if args.steps % args.every:
+        raise SystemExit(f"--steps ({args.steps}) must be a multiple of --every ({args.every}), so that the final model is reported")
+    try:
+        config = apply_overrides(cpu_config(args.task, args.motion, args.seed), args.config).resolved()
+    except ValueError as err:
+        raise SystemExit(f"--config: {err}") from None
+    low, high = config.task_config().property_range
     width = high - low
-    train = collect_episodes(args.task, args.motion, {}, args.train, args.seed)
-    test = collect_episodes(args.task, args.motion, {}, args.test, args.seed + 1000)
+    train = collect_episodes(args.task, args.motion, {}, args.train, args.seed, args.config)
+    test = collect_episodes(args.task, args.motion, {}, args.test, args.seed + 1000, args.config + ["twins=false"])
     for name, ep in (("training", train), ("held-out", test)):
         if not ep.finite.all():
             raise SystemExit(f"{(~ep.finite).sum()} {name} episodes hold NaN/inf")
@@ -128,7 +144,8 @@ def main(argv=None) -> None:
         mean, sigma = final_estimates(model, x)
         return error_summary(low + (mean + 0.5) * width, prop, width), sigma.mean()
 
-    print(f"{args.task}, {args.motion}: a GRU read-out ({args.hidden} wide) on {args.train} training episodes, "
+    changes = f" with {', '.join(args.config)}" if args.config else ""
+    print(f"{args.task}, {args.motion}{changes}: a GRU read-out ({args.hidden} wide) on {args.train} training episodes, "
           f"{args.test} held out; batches of {args.batch}, Adam {args.lr:g}; MAE / range at the final step")
     print("| steps | held-out MAE | +- SE | bias | corr | training MAE | mean final sigma / range | loss | s |")
     print("|---|---|---|---|---|---|---|---|---|")

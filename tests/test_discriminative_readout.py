@@ -59,3 +59,15 @@ def test_the_read_out_learns_a_property_that_one_step_shows():
     assert len(losses) == 6 and losses[-1] < losses[0]
     assert after < 0.05 < before, (before, after)  # always answering the middle errs 0.25
     assert sigma.shape == (B,) and np.all(sigma > 0)
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize("argv, message", [
+    (["--train", "8", "--batch", "16"], "--batch"),
+    (["--steps", "100", "--every", "30"], "multiple of --every"),
+    (["--lr", "0"], "must be positive"),
+    (["--config", "plan.no_such_field=1"], "--config: unknown config field"),
+])
+def test_bad_arguments_are_refused_in_one_line_before_collecting(argv, message):
+    with pytest.raises(SystemExit, match=message):
+        readout.main(argv)
