@@ -33,13 +33,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import nnx
-from offline_estimator import error_summary  # experiments/offline_estimator.py (this folder)
+from offline_estimator import error_summary, refuse_non_finite  # experiments/offline_estimator.py (this folder)
 from random_reach import collect_episodes  # experiments/random_reach.py (this folder)
 
 from activetouch.loop_config import apply_overrides
+from activetouch.mpc import PlanConfig
 from activetouch.presets import CPU_TASKS, cpu_config
 
-ACTION_SCALE_M = 0.05  # m per input unit of an action (PlanConfig.action_limit_m's default, the per-step clip)
+ACTION_SCALE_M = PlanConfig().action_limit_m  # m per input unit of an action: the default per-step clip, 0.05
 
 
 class ReadOut(nnx.Module):
@@ -131,9 +132,7 @@ def main(argv=None) -> None:
     width = high - low
     train = collect_episodes(args.task, args.motion, {}, args.train, args.seed, args.config)
     test = collect_episodes(args.task, args.motion, {}, args.test, args.seed + 1000, args.config + ["twins=false"])
-    for name, ep in (("training", train), ("held-out", test)):
-        if not ep.finite.all():
-            raise SystemExit(f"{(~ep.finite).sum()} {name} episodes hold NaN/inf")
+    refuse_non_finite({"training": train, "held-out": test})
     normalise = lambda prop: ((prop - low) / width - 0.5).astype(np.float32)  # noqa: E731  [-0.5, 0.5]
     x_train, y_train = jnp.asarray(inputs_of(train)), jnp.asarray(normalise(train.prop))
     x_test = jnp.asarray(inputs_of(test))

@@ -83,6 +83,14 @@ def error_summary(estimate, truth, width: float) -> dict:
             "bias": error.mean(), "corr": np.corrcoef(estimate, truth)[0, 1]}
 
 
+def refuse_non_finite(sets: dict) -> None:
+    """SystemExit naming the first of `sets` ({name: collect.Episodes}) that holds a NaN/inf
+    episode, and how many: no estimator is trained or measured on them."""
+    for name, ep in sets.items():
+        if not ep.finite.all():
+            raise SystemExit(f"{(~ep.finite).sum()} {name} episodes hold NaN/inf; not training on them")
+
+
 def split_means(values, mask) -> str:
     """'a / b': the mean of f64[B] `values` where bool[B] `mask` holds and where not ('-' for none)."""
     mean = lambda v: f"{v.mean():.3f}" if v.size else "-"  # noqa: E731
@@ -121,9 +129,7 @@ def main(argv=None) -> None:
         hand = collect_episodes(args.task, "hand", {}, args.hand_episodes, args.seed + 2000, args.config)
         train = sets["training"] = Episodes.concatenate([train, hand])
         sets["held-out hand"] = collect_episodes(args.task, "hand", {}, 100, args.seed + 3000, untwinned)
-    for name, ep in sets.items():
-        if not ep.finite.all():
-            raise SystemExit(f"{(~ep.finite).sum()} {name} episodes hold NaN/inf; not training on them")
+    refuse_non_finite(sets)
     if args.tip_feature:
         sets = {name: with_tip_features(ep, task_config.start_tip_pos_m) for name, ep in sets.items()}
         train, test = sets["training"], sets["held-out"]

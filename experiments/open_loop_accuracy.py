@@ -30,7 +30,7 @@ import time
 import jax
 import numpy as np
 from diagnose_planner import peak_forces, simulate  # experiments/ (this folder)
-from offline_estimator import held_out_estimates
+from offline_estimator import held_out_estimates, refuse_non_finite
 from random_reach import collect_episodes
 
 from activetouch.collect import Episodes
@@ -99,9 +99,7 @@ def main(argv=None) -> None:
     train = Episodes.concatenate(parts)
     held_out = {m: collect_episodes(args.task, m, {}, args.test, args.seed + 1000, args.config)
                 for m in ("hand", "random")}
-    for name, ep in {"training": train, **held_out}.items():
-        if not ep.finite.all():
-            raise SystemExit(f"{(~ep.finite).sum()} {name} episodes hold NaN/inf")
+    refuse_non_finite({"training": train, **held_out})
     # The weights change only the loss: every model starts from the same weights and stored beliefs.
     params = init_params(jax.random.key(args.seed), configs[args.weights[0]].model)
     initial_dataset = make_dataset(params, train.obs, train.actions, train.prop)

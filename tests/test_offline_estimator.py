@@ -64,3 +64,20 @@ def test_tip_features_are_the_tip_after_each_step_relative_to_the_start():
     scale = offline_estimator.TIP_FEATURE_SCALE_M
     np.testing.assert_allclose(out.obs[0, :, 15], 0.01 * np.arange(1, T + 1) / scale, rtol=1e-5)  # obs[t] follows step t
     assert out.finite.all() and episodes.obs.shape == (B, T, 13)
+
+
+@pytest.mark.fast
+def test_refuse_non_finite_names_the_set_and_the_count():
+    from activetouch.collect import Episodes
+
+    B, T = 3, 2
+    z = lambda *shape: np.zeros(shape, np.float32)  # noqa: E731
+    obs = z(B, T, 13)
+    obs[1, 0, 0] = np.nan
+    bad = Episodes(obs=obs, actions=z(B, T, 3), mean=z(B, T + 1, 2), cov=z(B, T + 1, 2, 2), prop=z(B),
+                   tip=z(B, T + 1, 3), qpos=z(B, T + 1, 9))
+    good = Episodes(obs=z(B, T, 13), actions=z(B, T, 3), mean=z(B, T + 1, 2), cov=z(B, T + 1, 2, 2), prop=z(B),
+                    tip=z(B, T + 1, 3), qpos=z(B, T + 1, 9))
+    offline_estimator.refuse_non_finite({"training": good})  # nothing to refuse
+    with pytest.raises(SystemExit, match="^1 held-out episodes hold NaN/inf"):
+        offline_estimator.refuse_non_finite({"training": good, "held-out": bad})
